@@ -1,0 +1,4 @@
+camera: scene
+algorithm: opencv.calibrateCamera
+probe_threshold_px: 1.0       # closing drift probe RMS reprojection limit
+min_views: 6

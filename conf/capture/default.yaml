@@ -1,0 +1,30 @@
+# The simulated cell: who demonstrates what, how often, and with which defects.
+seed: 7
+session_id: session_001
+scene_id: cell_a
+operators:
+  op_alice: {speed_scale: 1.0, tremor_mm: 0.3, overshoot_mm: 3.0, hesitation_s: 0.3}
+  op_bob: {speed_scale: 1.25, tremor_mm: 0.6, overshoot_mm: 6.0, hesitation_s: 0.6}
+object_instances: [peg_square_20, peg_round_18]
+initial_state_bin: centre
+episodes_per_cell: 2          # per operator x object instance
+rates_hz: {device: 100, control: 50, joint_state: 100, gripper: 10, force: 100, camera: 20}
+image: {width: 96, height: 96}
+camera_regime:
+  name: healthy
+  drop_probability: 0.026     # seed 001: 2.57% on a healthy link
+  transport_ms: 30.0
+  transport_jitter_ms: 3.0
+  exposure_ms: 8.0
+clocks:                       # true offsets/drift of each domain vs the host; the recorder estimates them
+  device: {offset_s: 0.0125, drift_ppm: 30.0, probe_sigma_s: 0.0004}
+  controller: {offset_s: -0.0031, drift_ppm: 5.0, probe_sigma_s: 0.0001}
+  gripper: {offset_s: 0.0042, drift_ppm: 10.0, probe_sigma_s: 0.0005}
+  ft_sensor: {offset_s: 0.0017, drift_ppm: 8.0, probe_sigma_s: 0.0002}
+  camera_wrist: {offset_s: 0.0210, drift_ppm: 15.0, probe_sigma_s: 0.0008}
+  camera_scene: {offset_s: -0.0150, drift_ppm: 15.0, probe_sigma_s: 0.0008}
+transport_ms: {device: 2.0, joint_state: 1.0, gripper: 5.0, force: 1.5}
+calibration:
+  board_views: 12
+  probe_views: 3
+workers: 2

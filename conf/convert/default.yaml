@@ -1,0 +1,4 @@
+repo_id: demogate/peg_insertion
+version: 1.0.0
+parent_version: null
+video_codec: libx264

@@ -1,0 +1,22 @@
+# @package _global_
+# Smallest run that still exercises every stage: used by the end-to-end tests.
+capture:
+  episodes_per_cell: 1
+  operators:
+    op_alice: {speed_scale: 1.4, tremor_mm: 0.3, overshoot_mm: 3.0, hesitation_s: 0.0}
+    op_bob: {speed_scale: 1.4, tremor_mm: 0.6, overshoot_mm: 6.0, hesitation_s: 0.0}
+  image: {width: 64, height: 64}
+  calibration: {board_views: 8, probe_views: 2}
+calibrate:
+  min_views: 6
+split:
+  splits:
+    split_in_domain: {holdout_unit: episode, test_fraction: 0.25}
+train:
+  steps: 2
+  batch_size: 2
+  dim_model: 32
+  dim_feedforward: 64
+  n_heads: 2
+evaluate:
+  max_frames_per_episode: 20

@@ -1,0 +1,1 @@
+title: demogate release report

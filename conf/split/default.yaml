@@ -1,0 +1,3 @@
+seed: 13
+splits:
+  split_in_domain: {holdout_unit: episode, test_fraction: 0.25}

@@ -1,0 +1,14 @@
+split: split_in_domain
+steps: 60
+batch_size: 8
+lr: 1.0e-4
+chunk_size: 10
+n_action_steps: 10
+dim_model: 128
+n_encoder_layers: 2
+n_decoder_layers: 1
+n_heads: 4
+dim_feedforward: 512
+vision_backbone: resnet18
+seed: 1
+log_every: 10

@@ -1,0 +1,1 @@
+"""demogate: shared library of the pipeline stages."""

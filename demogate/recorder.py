@@ -1,0 +1,224 @@
+"""The non-actuating recorder: turns true-time simulator signals into raw stream records.
+
+The simulator samples every sensor in true time. Real cells never see true time:
+each stream is stamped by its own clock, arrives late over its own transport, and
+cameras drop frames. This module applies exactly those effects, writes the raw
+episode directory, and returns the ground truth separately so later stages can be
+measured against it without ever reading it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from demogate.clocks import host_to_domain
+from demogate.io import write_model, write_table
+from demogate.video import encode_video
+from schemas.common import AuthorityState, RejectionCode, SafetyEventKind
+from schemas.raw import (
+    AuthorityTransition,
+    CameraSpec,
+    ClockDomain,
+    EpisodeRecord,
+    OperatorOutcome,
+    ResetRecord,
+    SafetyEvent,
+)
+from schemas.streams import CAMERAS, expected_streams
+
+RECORDER_VERSION = "demogate.recorder/1.0.0"
+VIDEO_CODEC = "libx264"
+
+
+@dataclass(frozen=True)
+class ClockTruth:
+    offset_s: float
+    drift_ppm: float
+    probe_sigma_s: float
+
+
+@dataclass(frozen=True)
+class CameraRegime:
+    name: str
+    drop_probability: float
+    transport_ms: float
+    transport_jitter_ms: float
+    exposure_ms: float
+
+
+@dataclass(frozen=True)
+class EpisodeContext:
+    episode_uuid: str
+    session_id: str
+    block_id: str
+    index_in_block: int
+    operator_id: str
+    object_instance: str
+    scene_id: str
+    task_card_version: str
+    initial_state_bin: str
+    t_host_start: float
+    rates_hz: dict[str, float]
+    clocks: dict[str, ClockTruth]
+    transport_ms: dict[str, float]
+    camera_regime: CameraRegime
+    seed: int
+
+
+def _arrival(rng: np.random.Generator, t_host: np.ndarray, mean_ms: float, jitter_ms: float) -> np.ndarray:
+    # Transport delay is never negative; an exponential tail gives the long-tail bursts real links show.
+    jitter = rng.exponential(max(jitter_ms, 1e-6), size=t_host.shape) * 1e-3
+    return t_host + mean_ms * 1e-3 + jitter
+
+
+def _recorded_clock(rng: np.random.Generator, name: str, truth: ClockTruth) -> ClockDomain:
+    """The sync probe's estimate: the truth plus probe noise, with the noise bound as uncertainty."""
+    return ClockDomain(
+        name=name,
+        offset_s=float(truth.offset_s + rng.normal(0.0, truth.probe_sigma_s)),
+        offset_uncertainty_s=float(3.0 * truth.probe_sigma_s),
+        drift_ppm=float(truth.drift_ppm),
+        source="sync_probe",
+    )
+
+
+def _stamp(t_true: np.ndarray, ctx: EpisodeContext, domain: str) -> np.ndarray:
+    truth = ctx.clocks[domain]
+    return host_to_domain(t_true + ctx.t_host_start, truth.offset_s, truth.drift_ppm)
+
+
+def _safety_events(sent, t0: float) -> list[SafetyEvent]:
+    """One constraint_rejection event per run of consecutive projected commands."""
+    events = []
+    codes = np.asarray(sent.rejection_code, dtype=object)
+    previous = RejectionCode.NONE.value
+    for seq, code in enumerate(codes):
+        if code != RejectionCode.NONE.value and code != previous:
+            events.append(SafetyEvent(kind=SafetyEventKind.CONSTRAINT_REJECTION, t_event=float(sent.t[seq] + t0),
+                                      sent_seq=seq, code=str(code), detail="proposal projected onto admissible set"))
+        previous = code
+    return events
+
+
+def record_episode(sim, ctx: EpisodeContext, out_dir: Path) -> dict:
+    """Write one raw episode directory from a SimEpisode; return its ground truth."""
+    rng = np.random.default_rng(ctx.seed)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = ctx.t_host_start
+    joint_names = list(sim.meta["joint_names"])
+    streams = expected_streams(joint_names, ctx.rates_hz)
+    clocks_truth = {name: truth for name, truth in ctx.clocks.items()}
+    clocks_rec = [_recorded_clock(rng, name, truth) for name, truth in clocks_truth.items()]
+    clocks_rec.append(ClockDomain(name="host", offset_s=0.0, offset_uncertainty_s=0.0, source="reference"))
+
+    def base(t_true, domain, transport_key=None, transport_ms=None, jitter_ms=0.5):
+        n = len(t_true)
+        mean = transport_ms if transport_ms is not None else ctx.transport_ms[transport_key]
+        t_event = _stamp(t_true, ctx, domain) if domain != "host" else t_true + t0
+        return {
+            "seq": np.arange(n, dtype=np.int64),
+            "t_event": t_event,
+            "t_arrival": _arrival(rng, t_true + t0, mean, jitter_ms),
+            "clock_domain": np.full(n, domain, dtype=object),
+        }
+
+    dev = sim.device
+    write_table(out_dir / "teleop.raw.parquet", {
+        **base(dev.t, "device", "device"),
+        "axes": dev.axes, "buttons": np.asarray(dev.buttons, dtype=np.int64),
+        "clutch": np.asarray(dev.clutch, dtype=bool), "mode": np.asarray(dev.mode, dtype=object),
+        "tracking_confidence": np.asarray(dev.tracking_confidence, dtype=np.float64),
+    })
+    mapped = sim.mapped
+    raw_seq = np.searchsorted(dev.t, mapped.t, side="right") - 1
+    write_table(out_dir / "action.mapped.parquet", {
+        **base(mapped.t, "host", transport_ms=0.2),
+        "raw_seq": raw_seq.astype(np.int64), "tcp_pos": mapped.tcp_pos, "tcp_quat": mapped.tcp_quat,
+        "joint_target": mapped.joint_target, "gripper_target": np.asarray(mapped.gripper_target, np.float64),
+    })
+    sent = sim.sent
+    control_period = 1.0 / ctx.rates_hz["control"]
+    sent_cols = base(sent.t, "host", transport_ms=0.3)
+    write_table(out_dir / "action.sent.parquet", {
+        **sent_cols,
+        "mapped_seq": np.arange(len(sent.t), dtype=np.int64),
+        "joint_target": sent.joint_target, "gripper_target": np.asarray(sent.gripper_target, np.float64),
+        "projection_delta": sent.projection_delta,
+        "rejection_code": np.asarray(sent.rejection_code, dtype=object),
+        "controller_mode": np.full(len(sent.t), "joint_position", dtype=object),
+        "deadline": sent_cols["t_event"] + control_period,
+        "t_ack": _stamp(sent.t + 0.001, ctx, "controller"),
+    })
+    js = sim.joint_state
+    write_table(out_dir / "joint_state.parquet", {
+        **base(js.t, "controller", "joint_state"),
+        "position": js.position, "velocity": js.velocity, "effort": js.effort,
+    })
+    gs = sim.gripper_state
+    write_table(out_dir / "gripper_state.parquet", {
+        **base(gs.t, "gripper", "gripper"), "width": np.asarray(gs.width, np.float64),
+    })
+    fs = sim.force
+    write_table(out_dir / "force.parquet", {**base(fs.t, "ft_sensor", "force"), "wrench": fs.wrench})
+
+    regime = ctx.camera_regime
+    cameras = []
+    camera_truth = {}
+    for name in CAMERAS:
+        t_mid, images = sim.cameras[name]
+        keep = rng.random(len(t_mid)) >= regime.drop_probability
+        keep[0] = True  # the first frame anchors the episode start for every reader
+        domain = f"camera_{name}"
+        t_true = np.asarray(t_mid)[keep]
+        cols = base(t_true, domain, transport_ms=regime.transport_ms + regime.exposure_ms / 2,
+                    jitter_ms=regime.transport_jitter_ms)
+        cols["seq"] = np.flatnonzero(keep).astype(np.int64)  # gaps in seq are the drops
+        cols["frame_index"] = np.arange(int(keep.sum()), dtype=np.int64)
+        cols["exposure_s"] = np.full(int(keep.sum()), regime.exposure_ms * 1e-3)
+        write_table(out_dir / f"camera.{name}.parquet", cols)
+        video = f"camera.{name}.mp4"
+        encode_video(out_dir / video, images[keep], fps=int(ctx.rates_hz["camera"]), codec=VIDEO_CODEC)
+        h, w = images.shape[1:3]
+        cameras.append(CameraSpec(name=name, video_file=video, stream=f"camera.{name}", width=int(w),
+                                  height=int(h), codec=VIDEO_CODEC))
+        camera_truth[name] = {"frames_rendered": int(len(t_mid)), "frames_dropped": int((~keep).sum())}
+
+    duration = float(max(js.t[-1], sent.t[-1]))
+    outcome = sim.outcome
+    terminated_by = "success" if outcome.success else ("timeout" if outcome.failure == "timeout" else "failure")
+    transitions = [
+        AuthorityTransition(from_state=None, to_state=AuthorityState.HUMAN_DEMO, requester=ctx.operator_id,
+                            approver="supervisor", reason="episode start after clock and config probe",
+                            t_event=t0, sent_seq=0),
+        AuthorityTransition(from_state=AuthorityState.HUMAN_DEMO, to_state=AuthorityState.EPISODE_TERMINATED,
+                            requester=ctx.operator_id, approver="supervisor", reason=terminated_by,
+                            t_event=t0 + duration, sent_seq=int(len(sent.t) - 1)),
+    ]
+    record = EpisodeRecord(
+        episode_uuid=ctx.episode_uuid, session_id=ctx.session_id, block_id=ctx.block_id,
+        index_in_block=ctx.index_in_block, operator_id=ctx.operator_id, object_instance=ctx.object_instance,
+        scene_id=ctx.scene_id, robot=str(sim.meta["robot"]), dof=len(joint_names), joint_names=joint_names,
+        task_card_version=ctx.task_card_version, t_start=t0, t_end=t0 + duration,
+        clock_domains=clocks_rec, streams=streams, cameras=cameras, authority_transitions=transitions,
+        safety_events=_safety_events(sent, t0),
+        outcome=OperatorOutcome(operator_success=bool(outcome.success),
+                                failure=outcome.failure if outcome.failure else None,
+                                termination=terminated_by),
+        reset=ResetRecord(reset_policy_version="manual_reset@1", reset_actor="human",
+                          initial_state_bin=ctx.initial_state_bin,
+                          reset_duration_s=float(rng.uniform(4.0, 12.0)), manual_adjustment=True,
+                          reason="operator replaces peg and homes the arm"),
+        mapper_version=str(sim.meta["mapper_version"]), recorder_version=RECORDER_VERSION,
+    )
+    write_model(out_dir / "episode.json", record)
+    return {
+        "episode_uuid": ctx.episode_uuid,
+        "clocks": {name: vars(truth) for name, truth in clocks_truth.items()},
+        "cameras": camera_truth,
+        "outcome": {k: (v if not isinstance(v, np.generic) else v.item()) for k, v in vars(outcome).items()},
+        "phases": [(float(t), str(p)) for t, p in sim.phases],
+        "model_sha256": str(sim.meta.get("model_sha256", "")),
+    }

@@ -1,0 +1,1 @@
+"""Simulated teleoperation cell: MuJoCo scene, operator, device, mapper, safety, controller, episodes."""

@@ -1,0 +1,92 @@
+# The demogate DAG. Each stage lists its own module, the contracts it reads (schemas/),
+# the library it uses, its inputs, and only the params sections it validates.
+stages:
+  capture_sim:
+    cmd: python -m stages.capture_sim
+    deps: [stages/capture_sim.py, demogate/sim, demogate/recorder.py, demogate/video.py, schemas]
+    params: [robot, task, capture]
+    outs: [data/capture, data/capture_truth]
+    metrics: [{summaries/capture_sim.json: {cache: false}}]
+  ingest:
+    cmd: python -m stages.ingest
+    deps: [stages/ingest.py, demogate/validate.py, demogate/rawstore.py, schemas, data/capture]
+    params: [ingest]
+    outs: [data/raw_store]
+    metrics: [{summaries/ingest.json: {cache: false}}]
+  calibrate:
+    cmd: python -m stages.calibrate
+    deps: [stages/calibrate.py, demogate/rawstore.py, schemas, data/raw_store]
+    params: [calibrate]
+    outs: [data/calibration]
+    metrics: [{summaries/calibrate.json: {cache: false}}]
+  align:
+    cmd: python -m stages.align
+    deps: [stages/align.py, demogate/timeline.py, demogate/clocks.py, schemas, data/raw_store, data/calibration]
+    params: [align]
+    outs: [data/aligned]
+    metrics: [{summaries/align.json: {cache: false}}]
+  gate_a:
+    cmd: python -m stages.gate_a
+    deps: [stages/gate_a.py, demogate/gatekit.py, demogate/sim, schemas, data/raw_store, data/calibration]
+    params: [robot, qa]
+    outs: [{reports/gates/gate_a.json: {cache: false}}]
+    metrics: [{summaries/gate_a.json: {cache: false}}]
+  gate_b:
+    cmd: python -m stages.gate_b
+    deps: [stages/gate_b.py, demogate/gatekit.py, schemas, data/raw_store]
+    params: [qa]
+    outs: [{reports/gates/gate_b.json: {cache: false}}]
+    metrics: [{summaries/gate_b.json: {cache: false}}]
+  gate_c:
+    cmd: python -m stages.gate_c
+    deps: [stages/gate_c.py, demogate/gatekit.py, schemas, data/raw_store, data/calibration]
+    params: [qa]
+    outs: [{reports/gates/gate_c.json: {cache: false}}]
+    metrics: [{summaries/gate_c.json: {cache: false}}]
+  gate_d:
+    cmd: python -m stages.gate_d
+    deps: [stages/gate_d.py, demogate/gatekit.py, demogate/sim, schemas, data/aligned]
+    params: [robot, qa]
+    outs: [{reports/gates/gate_d.json: {cache: false}}]
+    metrics: [{summaries/gate_d.json: {cache: false}}]
+  split:
+    cmd: python -m stages.split
+    deps: [stages/split.py, demogate/verdicts.py, schemas, data/raw_store, data/aligned, reports/gates/gate_a.json,
+           reports/gates/gate_b.json, reports/gates/gate_c.json, reports/gates/gate_d.json]
+    params: [split]
+    outs: [data/splits]
+    metrics: [{summaries/split.json: {cache: false}}]
+  convert:
+    cmd: python -m stages.convert
+    deps: [stages/convert.py, demogate/lerobot_io.py, demogate/video.py, schemas, requirements.lock,
+           data/raw_store, data/aligned, data/splits, reports/gates/gate_a.json, reports/gates/gate_b.json,
+           reports/gates/gate_c.json, reports/gates/gate_d.json]
+    params: [robot, task, convert]
+    outs: [data/release, {data/release_lineage.json: {cache: false}}]
+    metrics: [{summaries/convert.json: {cache: false}}]
+  gate_e:
+    cmd: python -m stages.gate_e
+    deps: [stages/gate_e.py, demogate/gatekit.py, demogate/lerobot_io.py, schemas, data/release, data/aligned,
+           data/raw_store]
+    outs: [{reports/gates/gate_e.json: {cache: false}}]
+    metrics: [{summaries/gate_e.json: {cache: false}}]
+  train:
+    cmd: python -m stages.train
+    deps: [stages/train.py, demogate/policy.py, schemas, data/release, data/splits, reports/gates/gate_e.json]
+    params: [train]
+    outs: [models/act]
+    metrics: [{metrics/train.json: {cache: false}}]
+    plots: [{plots/train_loss.csv: {cache: false, x: step, y: loss}}]
+  evaluate:
+    cmd: python -m stages.evaluate
+    deps: [stages/evaluate.py, demogate/policy.py, demogate/sim, schemas, models/act, data/release, data/splits]
+    params: [robot, evaluate]
+    outs: [{reports/evaluate.json: {cache: false}}]
+    metrics: [{metrics/evaluate.json: {cache: false}}]
+  report:
+    cmd: python -m stages.report
+    deps: [stages/report.py, schemas, data/release, data/release_lineage.json, data/calibration, data/splits,
+           reports/gates/gate_a.json, reports/gates/gate_b.json, reports/gates/gate_c.json, reports/gates/gate_d.json,
+           reports/gates/gate_e.json, metrics/train.json, metrics/evaluate.json]
+    params: [report]
+    outs: [{reports/release: {cache: false}}]

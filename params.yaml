@@ -1,0 +1,201 @@
+robot:
+  name: panda
+  dof: 7
+  gripper: panda_gripper
+  safety:
+    max_joint_speed_rad_s: 1.5
+    workspace_min_m:
+    - 0.25
+    - -0.45
+    - 0.0
+    workspace_max_m:
+    - 0.85
+    - 0.45
+    - 0.55
+    force_limit_n: 80.0
+task:
+  card_version: peg_insertion@1.0.0
+  instruction: Pick up the peg and insert it into the hole of the fixture.
+  object_family: peg
+  object_instances:
+    peg_square_20:
+      shape: square
+      size_mm: 20.0
+      height_mm: 60.0
+      mass_kg: 0.05
+      rgba:
+      - 0.85
+      - 0.3
+      - 0.2
+      - 1.0
+    peg_round_18:
+      shape: round
+      size_mm: 18.0
+      height_mm: 60.0
+      mass_kg: 0.04
+      rgba:
+      - 0.2
+      - 0.45
+      - 0.85
+      - 1.0
+  fixture_version: hole_fixture@1
+  hole_clearance_mm: 3.0
+  success:
+    min_depth_mm: 20.0
+    max_lateral_mm: 6.0
+    max_tilt_deg: 12.0
+  allowed_contact:
+  - finger-peg
+  - peg-fixture
+  - peg-table
+  termination:
+    max_duration_s: 25.0
+    rule: peg released inside the hole, or max_duration_s elapsed
+  initial_state_bins:
+    near_left:
+    - 0.45
+    - 0.55
+    - 0.05
+    - 0.15
+capture:
+  seed: 7
+  session_id: session_001
+  scene_id: scene_a
+  operators:
+    op_alice:
+      speed: 1.0
+      tremor_mm: 0.4
+      overshoot: 0.05
+      hesitation_s: 0.2
+    op_bob:
+      speed: 0.8
+      tremor_mm: 0.9
+      overshoot: 0.12
+      hesitation_s: 0.5
+  object_instances:
+  - peg_square_20
+  - peg_round_18
+  initial_state_bin: near_left
+  episodes_per_cell: 2
+  rates_hz:
+    device: 100
+    control: 50
+    joint_state: 100
+    gripper: 10
+    force: 100
+    camera: 20
+  image:
+    width: 96
+    height: 96
+  camera_regime:
+    name: healthy
+    drop_probability: 0.026
+    transport_ms: 30.0
+    transport_jitter_ms: 3.0
+    exposure_ms: 8.0
+  clocks:
+    device:
+      offset_s: 0.0125
+      drift_ppm: 30.0
+      probe_sigma_s: 0.0004
+    controller:
+      offset_s: -0.0031
+      drift_ppm: 5.0
+      probe_sigma_s: 0.0001
+    gripper:
+      offset_s: 0.0042
+      drift_ppm: 10.0
+      probe_sigma_s: 0.0005
+    ft_sensor:
+      offset_s: 0.0017
+      drift_ppm: 8.0
+      probe_sigma_s: 0.0002
+    camera_wrist:
+      offset_s: 0.021
+      drift_ppm: 15.0
+      probe_sigma_s: 0.0008
+    camera_scene:
+      offset_s: -0.015
+      drift_ppm: 15.0
+      probe_sigma_s: 0.0008
+  transport_ms:
+    device: 2.0
+    joint_state: 1.0
+    gripper: 5.0
+    force: 1.5
+  calibration:
+    board_views: 12
+    probe_views: 3
+  workers: 2
+ingest:
+  max_seq_gap_fraction: 0.5
+calibrate:
+  camera: scene
+  algorithm: opencv.calibrateCamera
+  probe_threshold_px: 1.0
+  min_views: 6
+align:
+  master: camera.wrist
+  gripper_method: hold
+  streams:
+    camera.scene:
+      max_age_ms: 120.0
+      stale_age_ms: 60.0
+    joint_state:
+      max_age_ms: 40.0
+      stale_age_ms: 20.0
+    gripper_state:
+      max_age_ms: 250.0
+      stale_age_ms: 150.0
+    force:
+      max_age_ms: 40.0
+      stale_age_ms: 20.0
+    action.sent:
+      max_age_ms: 60.0
+      stale_age_ms: 40.0
+    action.mapped:
+      max_age_ms: 60.0
+      stale_age_ms: 40.0
+    teleop.raw:
+      max_age_ms: 40.0
+      stale_age_ms: 20.0
+qa:
+  max_camera_drop_fraction: 0.1
+  max_gap_ms: 300.0
+  max_clock_uncertainty_ms: 5.0
+  teleport_mm: 50.0
+  max_joint_speed_rad_s: 3.0
+  max_tracking_error_rad: 0.25
+  max_command_gap_ms: 100.0
+split:
+  seed: 13
+  splits:
+    split_in_domain:
+      holdout_unit: episode
+      test_fraction: 0.25
+convert:
+  repo_id: demogate/peg_insertion
+  version: 1.0.0
+  parent_version: null
+  video_codec: libx264
+train:
+  split: split_in_domain
+  steps: 60
+  batch_size: 8
+  lr: 0.0001
+  chunk_size: 10
+  n_action_steps: 10
+  dim_model: 128
+  n_encoder_layers: 2
+  n_decoder_layers: 1
+  n_heads: 4
+  dim_feedforward: 512
+  vision_backbone: resnet18
+  seed: 1
+  log_every: 10
+evaluate:
+  splits:
+  - split_in_domain
+  max_frames_per_episode: 400
+report:
+  title: demogate release report

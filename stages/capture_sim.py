@@ -1,0 +1,210 @@
+"""capture_sim: a simulated teleoperation cell produces a raw session, plus its ground truth apart.
+
+Operators x object instances x repetitions are demonstrated in MuJoCo through
+device -> mapper (mink IK) -> safety projection -> controller; the recorder stamps
+every stream on its own clock and writes the raw session. Each collection block
+(one per operator) opens with a calibration capture and a drift probe of the
+scene camera and closes with a second probe. Ground truth (true clocks, physical
+outcome) goes to a separate directory that no pipeline stage reads.
+"""
+
+from __future__ import annotations
+
+import os
+import uuid as uuidlib
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import cv2
+import numpy as np
+from pydantic import Field
+
+from demogate.io import write_json, write_model
+from demogate.recorder import RECORDER_VERSION, CameraRegime, ClockTruth, EpisodeContext, record_episode
+from demogate.stage import atomic_outputs, load_params, progress, run_stage
+from schemas.common import StrictModel
+from schemas.config import RobotConfig, TaskCard
+from schemas.raw import CalibrationCapture, CollectionBlock, SessionRecord
+
+OUT = Path("data/capture")
+TRUTH = Path("data/capture_truth")
+SUMMARY = Path("summaries/capture_sim.json")
+UUID_NAMESPACE = uuidlib.UUID("6f1c2a52-3a8e-4c55-9a43-5f0c1d7e9b10")
+
+
+class OperatorHabits(StrictModel):
+    speed_scale: float = Field(gt=0)
+    tremor_mm: float = Field(ge=0)
+    overshoot_mm: float = Field(ge=0)
+    hesitation_s: float = Field(ge=0)
+
+
+class Rates(StrictModel):
+    device: float = Field(gt=0)
+    control: float = Field(gt=0)
+    joint_state: float = Field(gt=0)
+    gripper: float = Field(gt=0)
+    force: float = Field(gt=0)
+    camera: float = Field(gt=0)
+
+
+class ImageSize(StrictModel):
+    width: int = Field(ge=16)
+    height: int = Field(ge=16)
+
+
+class CameraRegimeConfig(StrictModel):
+    name: str
+    drop_probability: float = Field(ge=0, lt=1)
+    transport_ms: float = Field(ge=0)
+    transport_jitter_ms: float = Field(ge=0)
+    exposure_ms: float = Field(gt=0)
+
+
+class ClockConfig(StrictModel):
+    offset_s: float
+    drift_ppm: float
+    probe_sigma_s: float = Field(gt=0)
+
+
+class CalibrationCaptureConfig(StrictModel):
+    board_views: int = Field(ge=3)
+    probe_views: int = Field(ge=1)
+
+
+class CaptureConfig(StrictModel):
+    seed: int
+    session_id: str
+    scene_id: str
+    operators: dict[str, OperatorHabits] = Field(min_length=1)
+    object_instances: list[str] = Field(min_length=1)
+    initial_state_bin: str
+    episodes_per_cell: int = Field(ge=1)
+    rates_hz: Rates
+    image: ImageSize
+    camera_regime: CameraRegimeConfig
+    clocks: dict[str, ClockConfig]
+    transport_ms: dict[str, float]
+    calibration: CalibrationCaptureConfig
+    workers: int = Field(ge=1)
+
+
+class CaptureParams(StrictModel):
+    robot: RobotConfig
+    task: TaskCard
+    capture: CaptureConfig
+
+
+def plan_episodes(params: CaptureParams) -> list[dict]:
+    """Deterministic plan: one block per operator; UUIDs derive from the session and position."""
+    cap = params.capture
+    plan, t_host = [], 0.0
+    for b, operator_id in enumerate(cap.operators):
+        index = 0
+        for obj in cap.object_instances:
+            for rep in range(cap.episodes_per_cell):
+                uuid = str(uuidlib.uuid5(UUID_NAMESPACE, f"{cap.session_id}/{operator_id}/{obj}/{rep}"))
+                plan.append({"uuid": uuid, "block_id": f"block_{b:02d}_{operator_id}", "index": index,
+                             "operator_id": operator_id, "object": obj,
+                             "seed": cap.seed * 1000 + len(plan)})
+                index += 1
+    return plan
+
+
+def simulate_and_record(params: CaptureParams, item: dict, t_host_start: float, out_dir: Path) -> dict:
+    from demogate.sim.episode import simulate_from_config
+
+    cap = params.capture
+    sim = simulate_from_config(robot=params.robot, task=params.task, operator_id=item["operator_id"],
+                               habits=cap.operators[item["operator_id"]].model_dump(), object_instance=item["object"],
+                               scene_id=cap.scene_id, initial_state_bin=params.task.initial_state_bins[
+                                   cap.initial_state_bin], rates=cap.rates_hz.model_dump(),
+                               image_size=(cap.image.height, cap.image.width), seed=item["seed"])
+    ctx = EpisodeContext(
+        episode_uuid=item["uuid"], session_id=cap.session_id, block_id=item["block_id"],
+        index_in_block=item["index"], operator_id=item["operator_id"], object_instance=item["object"],
+        scene_id=cap.scene_id, task_card_version=params.task.card_version, initial_state_bin=cap.initial_state_bin,
+        t_host_start=t_host_start, rates_hz=cap.rates_hz.model_dump(),
+        clocks={k: ClockTruth(**v.model_dump()) for k, v in cap.clocks.items()},
+        transport_ms=cap.transport_ms, camera_regime=CameraRegime(**cap.camera_regime.model_dump()),
+        seed=item["seed"] + 1,
+    )
+    truth = record_episode(sim, ctx, out_dir / "episodes" / item["uuid"])
+    truth["duration_s"] = float(sim.joint_state.t[-1])
+    return truth
+
+
+def _worker(args):
+    params_json, item, t_start, out_dir = args
+    return simulate_and_record(CaptureParams.model_validate_json(params_json), item, t_start, Path(out_dir))
+
+
+def render_captures(params: CaptureParams, block_id: str, t_host: float, out_dir: Path, seed: int):
+    from demogate.sim.board import BOARD_INNER_CORNERS, BOARD_SQUARE_M, render_board_views
+
+    cap = params.capture
+    captures = []
+    for k, (purpose, n_views) in enumerate((("calibration", cap.calibration.board_views),
+                                            ("probe_open", cap.calibration.probe_views),
+                                            ("probe_close", cap.calibration.probe_views))):
+        capture_id = f"{block_id}_{purpose}"
+        views = render_board_views(params.robot.name, cap.scene_id, n_views, (cap.image.height, cap.image.width),
+                                   seed=seed * 10 + k)
+        images = []
+        for i, (image, _pose) in enumerate(views):
+            rel = f"calibration/{capture_id}/view_{i:02d}.png"
+            (out_dir / rel).parent.mkdir(parents=True, exist_ok=True)
+            cv2.imwrite(str(out_dir / rel), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+            images.append(rel)
+        captures.append(CalibrationCapture(capture_id=capture_id, purpose=purpose, camera="scene", images=images,
+                                           board_inner_corners=BOARD_INNER_CORNERS, board_square_m=BOARD_SQUARE_M,
+                                           t_host=t_host))
+    return captures
+
+
+def capture_session(params: CaptureParams, out_dir: Path, truth_dir: Path) -> dict:
+    cap = params.capture
+    plan = plan_episodes(params)
+    # Episodes are laid on one session timeline (clock drift accumulates across it); 30 s per slot
+    # covers the longest episode plus its reset.
+    starts = [100.0 + 30.0 * i for i in range(len(plan))]
+    jobs = [(params.model_dump_json(), item, t, str(out_dir)) for item, t in zip(plan, starts)]
+    truths = []
+    workers = min(cap.workers, len(jobs), os.cpu_count() or 1)
+    if workers > 1:
+        import multiprocessing as mp
+
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+            for i, truth in enumerate(pool.map(_worker, jobs)):
+                truths.append(truth)
+                progress("capture_sim", i + 1, len(jobs), truth["episode_uuid"])
+    else:
+        for i, job in enumerate(jobs):
+            truths.append(_worker(job))
+            progress("capture_sim", i + 1, len(jobs), truths[-1]["episode_uuid"])
+    blocks = []
+    for b, block_id in enumerate(dict.fromkeys(item["block_id"] for item in plan)):
+        items = [(item, t) for item, t in zip(plan, starts) if item["block_id"] == block_id]
+        captures = render_captures(params, block_id, items[0][1] - 10.0, out_dir, seed=cap.seed + b)
+        blocks.append(CollectionBlock(block_id=block_id, episode_uuids=[i["uuid"] for i, _ in items],
+                                      captures=captures))
+    write_model(out_dir / "session.json", SessionRecord(
+        session_id=cap.session_id, robot=params.robot.name, task_card_version=params.task.card_version,
+        recorder_version=RECORDER_VERSION, blocks=blocks))
+    truth_dir.mkdir(parents=True, exist_ok=True)
+    for truth in truths:
+        write_json(truth_dir / f"{truth['episode_uuid']}.json", truth)
+    successes = sum(bool(t["outcome"]["success"]) for t in truths)
+    return {"episodes": len(truths), "successes": successes, "operators": len(cap.operators),
+            "object_instances": len(cap.object_instances),
+            "sim_seconds": round(sum(t["duration_s"] for t in truths), 2)}
+
+
+def main() -> None:
+    params = load_params(CaptureParams)
+    with atomic_outputs(OUT, TRUTH, SUMMARY) as (out, truth, summary):
+        write_json(summary, capture_session(params, out, truth))
+
+
+if __name__ == "__main__":
+    run_stage("capture_sim", main)

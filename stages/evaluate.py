@@ -1,0 +1,104 @@
+"""evaluate: offline metrics of the trained policy on every held-out split manifest.
+
+Position and rotation errors are measured where they matter, at the TCP: predicted
+and recorded sent joint targets both go through the robot's forward kinematics.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from pydantic import Field
+
+from demogate.errors import InputError
+from demogate.io import read_model, write_json, write_model
+from demogate.policy import predict_actions
+from demogate.sim.kinematics import ForwardKinematics
+from demogate.stage import atomic_outputs, load_params, progress, run_stage
+from schemas.common import StrictModel
+from schemas.config import RobotConfig
+from schemas.metrics import EvalMetrics, OfflineMetrics
+from schemas.release import ReleaseManifest
+from schemas.split import SplitManifest
+
+RELEASE = Path("data/release")
+SPLITS = Path("data/splits")
+MODEL = Path("models/act")
+METRICS = Path("metrics/evaluate.json")
+DETAIL = Path("reports/evaluate.json")
+TRAINED_ON = "demogate_trained_on.json"
+
+
+class EvaluateConfig(StrictModel):
+    splits: list[str] = Field(min_length=1)
+    max_frames_per_episode: int = Field(ge=1)
+
+
+class EvaluateParams(StrictModel):
+    robot: RobotConfig
+    evaluate: EvaluateConfig
+
+
+def rotation_deg(q_pred: np.ndarray, q_true: np.ndarray) -> np.ndarray:
+    dot = np.abs(np.sum(q_pred * q_true, axis=1))
+    return np.degrees(2 * np.arccos(np.clip(dot, -1.0, 1.0)))
+
+
+def offline_metrics(name: str, preds: dict, fk: ForwardKinematics) -> OfflineMetrics:
+    pos_err, rot_err, grip_err, frames = [], [], [], 0
+    for pred, target in preds.values():
+        p_pos, p_quat = fk.tcp_pose(pred[:, :-1].astype(np.float64))
+        t_pos, t_quat = fk.tcp_pose(target[:, :-1].astype(np.float64))
+        pos_err.append(np.abs(p_pos - t_pos).sum(axis=1) * 1e3)
+        rot_err.append(rotation_deg(p_quat, t_quat))
+        grip_err.append(np.abs(pred[:, -1] - target[:, -1]))
+        frames += len(pred)
+    return OfflineMetrics(split=name, test_episodes=len(preds), frames=frames,
+                          position_l1_mm=float(np.mean(np.concatenate(pos_err))),
+                          rotation_l1_deg=float(np.mean(np.concatenate(rot_err))),
+                          gripper_l1=float(np.mean(np.concatenate(grip_err))))
+
+
+def evaluate(params: EvaluateParams) -> tuple[EvalMetrics, dict]:
+    manifest = read_model(RELEASE / "manifest.json", ReleaseManifest)
+    trained_file = MODEL / TRAINED_ON
+    if not trained_file.is_file():
+        raise InputError(trained_file, "checkpoint does not say which release it was trained on")
+    trained = json.loads(trained_file.read_text())
+    if trained["release_version"] != manifest.version:
+        raise InputError(trained_file, f"checkpoint trained on release {trained['release_version']}, "
+                                       f"evaluating release {manifest.version}", field="release_version")
+    by_uuid = {e.episode_uuid: e.lerobot_index for e in manifest.episodes}
+    fk = ForwardKinematics(params.robot.name)
+    results, detail = {}, {}
+    for i, name in enumerate(params.evaluate.splits):
+        split_file = SPLITS / f"{name}.json"
+        if not split_file.is_file():
+            raise InputError(split_file, f"split {name!r} not found", field="evaluate.splits")
+        split = read_model(split_file, SplitManifest)
+        if manifest.splits.get(name) != split.query_hash:
+            raise InputError(split_file, "split differs from the one frozen in the release", field="query_hash")
+        overlap = set(split.test) & set(trained["train_episodes"])
+        if overlap:
+            raise InputError(split_file, f"{len(overlap)} test episodes were trained on", field="test")
+        indices = sorted(by_uuid[u] for u in split.test)
+        preds = predict_actions(MODEL, RELEASE / manifest.dataset_dir, manifest.repo_id, indices,
+                                max_frames_per_episode=params.evaluate.max_frames_per_episode)
+        results[name] = offline_metrics(name, preds, fk)
+        detail[name] = {"episodes": split.test, **results[name].model_dump()}
+        progress("evaluate", i + 1, len(params.evaluate.splits), name)
+    return EvalMetrics(release_version=manifest.version, offline=results), detail
+
+
+def main() -> None:
+    params = load_params(EvaluateParams)
+    with atomic_outputs(METRICS, DETAIL) as (metrics, detail_path):
+        result, detail = evaluate(params)
+        write_model(metrics, result)
+        write_json(detail_path, detail)
+
+
+if __name__ == "__main__":
+    run_stage("evaluate", main)

@@ -1,0 +1,142 @@
+"""gate_a, interface contract: the action dictionary, clock map, calibration links and golden samples.
+
+Golden raw samples go through the real processors (mapper frame/unit conversion,
+rotation encodings, safety projection): units, sign and ordering (one small
+positive input per axis moves only the expected base axis), saturation below, at
+and beyond a joint limit with the expected rejection codes, and round trips.
+A failing golden check rejects promotion: units or frames are unclear.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from demogate.gatekit import Findings, write_gate
+from demogate.io import read_model
+from demogate.qa_params import QAConfig
+from demogate.rawstore import RawStore
+from demogate.sim import mapper
+from demogate.sim.kinematics import ForwardKinematics
+from demogate.sim.safety import SafetyLimits, SafetyProjection
+from demogate.stage import atomic_outputs, load_params, run_stage
+from schemas.calibration import CalibrationRegistry
+from schemas.common import StrictModel, Verdict
+from schemas.config import RobotConfig
+from schemas.streams import expected_streams
+
+STORE = Path("data/raw_store")
+REGISTRY = Path("data/calibration/registry.json")
+REPORT = Path("reports/gates/gate_a.json")
+SUMMARY = Path("summaries/gate_a.json")
+GOLDEN_VERSION = "gate_a.golden/1"
+
+# Frozen expectation of the device -> base correspondence table: device axis -> (base axis, sign).
+DEVICE_TO_BASE = {0: (1, -1.0), 1: (0, 1.0), 2: (2, 1.0)}
+
+OWNER_MATRIX = [
+    {"boundary": "operator -> device", "owner": "human", "rate": "device_hz", "deadline": "1 device period",
+     "violation": "hold input or release authority", "fields": "teleop.raw axes, buttons, clutch, mode, seq"},
+    {"boundary": "device -> mapper", "owner": "teleop process", "rate": "control_hz", "deadline": "1 control period",
+     "violation": "drop or mark stale", "fields": "action.mapped raw_seq, frame=base, unit=m/rad"},
+    {"boundary": "mapper -> safety", "owner": "mapper", "rate": "control_hz", "deadline": "1 control period",
+     "violation": "reject or bounded hold", "fields": "action.sent projection_delta, rejection_code"},
+    {"boundary": "safety -> controller", "owner": "supervisor", "rate": "control_hz", "deadline": "deadline column",
+     "violation": "safe hold or controlled stop", "fields": "action.sent deadline, t_ack, controller_mode"},
+    {"boundary": "sensor -> recorder", "owner": "camera/driver", "rate": "camera_hz", "deadline": "max age (align)",
+     "violation": "quality flag", "fields": "camera.* frame_index, exposure_s, clock_domain"},
+    {"boundary": "controller -> robot", "owner": "simulator", "rate": "physics 500 Hz", "deadline": "controller clock",
+     "violation": "watchdog event", "fields": "joint_state, safety_events"},
+]
+
+
+class GateAParams(StrictModel):
+    robot: RobotConfig
+    qa: QAConfig
+
+
+def golden_checks(robot: RobotConfig, findings: Findings) -> None:
+    findings.check("units_mm_to_m", np.isclose(mapper.mm_to_m(1000.0), 1.0), "1000 mm -> 1 m")
+    findings.check("units_deg_to_rad", np.isclose(mapper.deg_to_rad(180.0), np.pi), "180 deg -> pi rad")
+    sign_ok = True
+    for axis, (base_axis, sign) in DEVICE_TO_BASE.items():
+        sample = np.zeros(6)
+        sample[axis] = 1.0  # 1 mm
+        out = mapper.device_to_base(sample)[:3]
+        expected = np.zeros(3)
+        expected[base_axis] = sign * 1e-3
+        sign_ok &= bool(np.allclose(out, expected, atol=1e-12))
+    findings.check("sign_and_ordering", sign_ok, "one +1 mm device input per axis moves only the expected base axis")
+    x = np.array([3.0, -2.0, 5.0, 10.0, -20.0, 5.0])
+    findings.check("round_trip_device", np.allclose(mapper.base_to_device(mapper.device_to_base(x)), x),
+                   "device -> base -> device is the identity")
+    q = np.array([0.9238795, 0.0, 0.3826834, 0.0])
+    q_back = mapper.rot6d_to_quat(mapper.quat_to_rot6d(q))
+    findings.check("round_trip_rot6d", np.allclose(np.abs(q_back @ q), 1.0, atol=1e-6), "quat -> 6D -> quat")
+    fk = ForwardKinematics(robot.name)
+    limits = SafetyLimits(workspace_min_m=(-2.0, -2.0, -2.0), workspace_max_m=(2.0, 2.0, 2.0),
+                          force_limit_n=robot.safety.force_limit_n)
+    proj = SafetyProjection(fk, limits)
+    hi = proj.q_hi
+    home = np.clip(fk.cell.home_qpos(), proj.q_lo, proj.q_hi)
+    cases = []
+    for label, offset, expected in (("below", -0.01, "none"), ("at", 0.0, "none"), ("beyond", 0.2, "joint_limit")):
+        start = home.copy()
+        start[0] = hi[0] - 0.01 if label != "beyond" else hi[0]
+        proj.reset(start)
+        proposal = start.copy()
+        proposal[0] = hi[0] + offset if label != "below" else start[0] + offset
+        result = proj.project(proposal)
+        ok = result.rejection_code == expected and result.sent[0] <= hi[0] + 1e-12
+        cases.append(ok)
+        findings.check(f"saturation_{label}", ok, f"joint 0 {label} its limit -> {expected}",
+                       code=result.rejection_code, delta=float(result.projection_delta[0]))
+
+
+def gate_a(store_root: Path, registry_file: Path, robot: RobotConfig, qa: QAConfig):
+    store = RawStore(store_root)
+    registry = read_model(registry_file, CalibrationRegistry)
+    epochs = registry.epoch_ids()
+    links = {link.episode_uuid: link.epochs for link in registry.links}
+    findings = Findings(store.episode_uuids)
+    dictionary = []
+    for uuid in store.episode_uuids:
+        record = store.record(uuid)
+        rates = {k: record.stream(n).nominal_rate_hz for k, n in (
+            ("device", "teleop.raw"), ("control", "action.sent"), ("joint_state", "joint_state"),
+            ("gripper", "gripper_state"), ("force", "force"), ("camera", "camera.wrist"))}
+        expected = {s.name: s for s in expected_streams(record.joint_names, rates)}
+        for spec in record.streams:
+            if spec.columns != expected[spec.name].columns or spec.clock_domain != expected[spec.name].clock_domain:
+                findings.flag(uuid, Verdict.REJECT, "units_or_frames_unclear",
+                              f"{spec.name} declares a dictionary that differs from the contract")
+        for clock in record.clock_domains:
+            if clock.offset_uncertainty_s * 1e3 > qa.max_clock_uncertainty_ms:
+                findings.flag(uuid, Verdict.QUARANTINE, "clock_uncertainty",
+                              f"{clock.name}: {clock.offset_uncertainty_s * 1e3:.2f} ms")
+        linked = links.get(uuid, {})
+        if not linked or any(e not in epochs for e in linked.values()):
+            findings.flag(uuid, Verdict.REJECT, "no_calibration_epoch", "episode has no valid calibration-epoch link")
+        if not dictionary:
+            dictionary = [{"stream": s.name, "column": c, "unit": col.unit, "frame": col.frame or "", "width": col.width,
+                           "clock": s.clock_domain} for s in record.streams for c, col in s.columns.items()]
+    golden_checks(robot, findings)
+    return findings.report("A", f"Interface contract ({GOLDEN_VERSION})",
+                           {"owner_rate_deadline_failure": OWNER_MATRIX, "action_dictionary": dictionary},
+                           must_pass=True)
+
+
+def main() -> None:
+    params = load_params(GateAParams)
+    with atomic_outputs(REPORT, SUMMARY) as (report_path, summary):
+        report = gate_a(STORE, REGISTRY, params.robot, params.qa)
+        write_gate(report, report_path, summary)
+    if not report.passed:
+        print(f"gate_a: promotion rejected: {[c.name for c in report.checks if not c.passed]}", file=sys.stderr)
+        sys.exit(1)
+
+
+if __name__ == "__main__":
+    run_stage("gate_a", main)

@@ -1,0 +1,80 @@
+"""gate_c, bounded teleoperation: commands, measured states and safety events connect continuously.
+
+Per episode: no gap between consecutive sent commands longer than the command
+limit; measured joint state covers the whole commanded span without a long gap;
+every safety event points at a sent command that exists; and the block's closing
+drift probe stayed within threshold (a failing probe quarantines, never deletes).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from demogate.clocks import episode_times
+from demogate.gatekit import Findings, write_gate
+from demogate.io import column_array, read_model, read_table
+from demogate.qa_params import QAConfig
+from demogate.rawstore import RawStore
+from demogate.stage import atomic_outputs, load_params, run_stage
+from schemas.calibration import CalibrationRegistry
+from schemas.common import StrictModel, Verdict
+
+STORE = Path("data/raw_store")
+REGISTRY = Path("data/calibration/registry.json")
+REPORT = Path("reports/gates/gate_c.json")
+SUMMARY = Path("summaries/gate_c.json")
+
+
+class GateCParams(StrictModel):
+    qa: QAConfig
+
+
+def gate_c(store_root: Path, registry_file: Path, qa: QAConfig):
+    store = RawStore(store_root)
+    registry = read_model(registry_file, CalibrationRegistry)
+    findings = Findings(store.episode_uuids)
+    rows = []
+    for uuid in store.episode_uuids:
+        record = store.record(uuid)
+        sent = read_table(store.path(uuid, "action.sent.parquet"))
+        joints = read_table(store.path(uuid, "joint_state.parquet"))
+        t_sent = episode_times(record, column_array(sent, "t_event"), "host")
+        t_joint = episode_times(record, column_array(joints, "t_event"), record.stream("joint_state").clock_domain)
+        command_gap = float(np.max(np.diff(t_sent))) * 1e3
+        state_gap = float(np.max(np.diff(t_joint))) * 1e3
+        if command_gap > qa.max_command_gap_ms:
+            findings.flag(uuid, Verdict.QUARANTINE, "command_gap",
+                          f"{command_gap:.0f} ms between sent commands (limit {qa.max_command_gap_ms:.0f})")
+        if state_gap > qa.max_gap_ms:
+            findings.flag(uuid, Verdict.QUARANTINE, "state_gap", f"{state_gap:.0f} ms without joint state")
+        uncovered = (t_sent[0] < t_joint[0] - qa.max_gap_ms * 1e-3) or (t_sent[-1] > t_joint[-1] + qa.max_gap_ms * 1e-3)
+        if uncovered:
+            findings.flag(uuid, Verdict.QUARANTINE, "state_not_covering_commands",
+                          "measured joint state does not cover the commanded span")
+        n_sent = len(t_sent)
+        dangling = [e for e in record.safety_events if e.sent_seq is not None and not 0 <= e.sent_seq < n_sent]
+        if dangling:
+            findings.flag(uuid, Verdict.REJECT, "safety_event_unlinked",
+                          f"{len(dangling)} safety events name sent commands that do not exist")
+        if uuid in registry.quarantined_episodes:
+            findings.flag(uuid, Verdict.QUARANTINE, "closing_probe_failed",
+                          "the block's closing drift probe exceeded its threshold")
+        rows.append({"episode": uuid[:8], "max command gap ms": round(command_gap, 1),
+                     "max state gap ms": round(state_gap, 1), "safety events": len(record.safety_events)})
+    closing = [p for p in registry.probes if p.purpose == "probe_close"]
+    findings.check("closing_drift_probe", all(p.passed for p in closing),
+                   "closing drift probes within threshold", failed=sum(not p.passed for p in closing))
+    return findings.report("C", "Bounded teleoperation: commands, states and safety events connect",
+                           {"continuity": rows, "probes": [p.model_dump() for p in registry.probes]})
+
+
+def main() -> None:
+    params = load_params(GateCParams)
+    with atomic_outputs(REPORT, SUMMARY) as (report, summary):
+        write_gate(gate_c(STORE, REGISTRY, params.qa), report, summary)
+
+
+if __name__ == "__main__":
+    run_stage("gate_c", main)

@@ -1,0 +1,112 @@
+"""gate_d, replay: offline replay of the aligned record and shadow replay of sent actions.
+
+Offline: non-finite values, master-clock jumps and long gaps, missing or stale
+measured state, missing scene camera, impossible joint velocity and single-frame
+TCP teleports (seed 002: > 50 mm). Shadow: sent joint targets against the MuJoCo
+model's joint limits, and sent-vs-measured tracking error with its estimated lag
+(seed 001's playback evaluation). Nothing is actuated; the model is kinematic.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from demogate.gatekit import Findings, write_gate
+from demogate.io import column_array, read_model, read_table
+from demogate.qa_params import QAConfig
+from demogate.sim.kinematics import ForwardKinematics
+from demogate.stage import atomic_outputs, load_params, run_stage
+from schemas.aligned import AlignedIndex
+from schemas.common import StrictModel, Verdict
+from schemas.config import RobotConfig
+
+ALIGNED = Path("data/aligned")
+REPORT = Path("reports/gates/gate_d.json")
+SUMMARY = Path("summaries/gate_d.json")
+
+
+class GateDParams(StrictModel):
+    robot: RobotConfig
+    qa: QAConfig
+
+
+def estimate_lag(sent: np.ndarray, measured: np.ndarray, dt: float, max_lag: int = 20) -> tuple[int, float]:
+    """Frames by which measured trails sent, from the lag minimising mean absolute tracking error."""
+    best = (0, np.inf)
+    for lag in range(0, min(max_lag, len(sent) - 2) + 1):
+        err = np.nanmean(np.abs(measured[lag:] - sent[: len(sent) - lag]))
+        if err < best[1]:
+            best = (lag, float(err))
+    return best[0], best[0] * dt
+
+
+def replay_episode(table, fk: ForwardKinematics, qa: QAConfig, uuid: str, findings: Findings) -> dict:
+    t = column_array(table, "t")
+    q = column_array(table, "joint_state.position")
+    sent = column_array(table, "action.sent.joint_target")
+    dt = np.diff(t)
+    row = {"episode": uuid[:8], "frames": len(t)}
+    if np.any(dt <= 0):
+        findings.flag(uuid, Verdict.REJECT, "clock_jump_backwards", f"{int(np.sum(dt <= 0))} non-increasing frames")
+    if dt.size and dt.max() * 1e3 > qa.max_gap_ms:
+        findings.flag(uuid, Verdict.QUARANTINE, "long_gap", f"{dt.max() * 1e3:.0f} ms between master frames")
+    for name, values in (("joint_state.position", q), ("action.sent.joint_target", sent)):
+        bad = ~np.all(np.isfinite(values), axis=1)
+        if bad.any():
+            findings.flag(uuid, Verdict.QUARANTINE, "non_finite", f"{name}: {int(bad.sum())} frames")
+    for stream in ("joint_state", "gripper_state", "action.sent"):
+        for kind in ("missing", "stale"):
+            n = int(column_array(table, f"{stream}.mask.{kind}").sum())
+            if n:
+                findings.flag(uuid, Verdict.QUARANTINE, f"{stream}_{kind}", f"{n} frames {kind}")
+    scene_missing = int(column_array(table, "camera.scene.mask.missing").sum())
+    if scene_missing:
+        findings.flag(uuid, Verdict.CONDITIONAL, "camera_scene_missing", f"{scene_missing} frames without a scene frame")
+    finite = np.all(np.isfinite(q), axis=1)
+    speed = np.abs(np.diff(q[finite], axis=0)) / dt[finite[1:] & finite[:-1]][:, None] if finite.sum() > 1 else np.zeros((0, 1))
+    peak_speed = float(speed.max()) if speed.size else 0.0
+    if peak_speed > qa.max_joint_speed_rad_s:
+        findings.flag(uuid, Verdict.QUARANTINE, "impossible_velocity", f"{peak_speed:.2f} rad/s measured")
+    pos, _quat = fk.tcp_pose(q[finite])
+    jumps = np.linalg.norm(np.diff(pos, axis=0), axis=1) * 1e3 if len(pos) > 1 else np.zeros(0)
+    peak_jump = float(jumps.max()) if jumps.size else 0.0
+    if peak_jump > qa.teleport_mm:
+        findings.flag(uuid, Verdict.QUARANTINE, "teleport", f"{peak_jump:.0f} mm in one frame")
+    lo, hi = fk.joint_limits[:, 0], fk.joint_limits[:, 1]
+    outside = np.any((sent < lo - 1e-6) | (sent > hi + 1e-6), axis=1)
+    if outside.any():
+        findings.flag(uuid, Verdict.REJECT, "sent_outside_joint_limits",
+                      f"{int(outside.sum())} sent commands outside the model's joint limits")
+    period = float(np.median(dt)) if dt.size else 0.0
+    lag_frames, lag_s = estimate_lag(sent, q, period)
+    tracking = np.abs(q[lag_frames:] - sent[: len(sent) - lag_frames])
+    tracking_rms = float(np.sqrt(np.nanmean(tracking ** 2)))
+    if tracking_rms > qa.max_tracking_error_rad:
+        findings.flag(uuid, Verdict.QUARANTINE, "tracking_error", f"RMS {tracking_rms:.3f} rad after lag {lag_s:.3f} s")
+    row.update({"peak joint speed rad/s": round(peak_speed, 3), "peak TCP jump mm": round(peak_jump, 1),
+                "tracking RMS rad": round(tracking_rms, 4), "tracking lag s": round(lag_s, 3)})
+    return row
+
+
+def gate_d(aligned_dir: Path, robot: RobotConfig, qa: QAConfig):
+    index = read_model(aligned_dir / "index.json", AlignedIndex)
+    findings = Findings([e.episode_uuid for e in index.episodes])
+    fk = ForwardKinematics(robot.name)
+    rows = [replay_episode(read_table(aligned_dir / "episodes" / e.file), fk, qa, e.episode_uuid, findings)
+            for e in index.episodes]
+    findings.check("shadow_joint_limits", all(
+        r.code != "sent_outside_joint_limits" for v in findings.verdicts() for r in v.reasons),
+        "every sent command lies inside the kinematic model's joint limits")
+    return findings.report("D", "Replay: offline and shadow replay of the aligned record", {"replay": rows})
+
+
+def main() -> None:
+    params = load_params(GateDParams)
+    with atomic_outputs(REPORT, SUMMARY) as (report, summary):
+        write_gate(gate_d(ALIGNED, params.robot, params.qa), report, summary)
+
+
+if __name__ == "__main__":
+    run_stage("gate_d", main)
