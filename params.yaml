@@ -3,16 +3,16 @@ robot:
   dof: 7
   gripper: panda_gripper
   safety:
-    max_joint_speed_rad_s: 1.5
+    velocity_scale: 1.0
     workspace_min_m:
-    - 0.25
+    - 0.2
     - -0.45
-    - 0.0
+    - 0.02
     workspace_max_m:
-    - 0.85
+    - 0.8
     - 0.45
-    - 0.55
-    force_limit_n: 80.0
+    - 0.6
+    force_limit_n: 60.0
 task:
   card_version: peg_insertion@1.0.0
   instruction: Pick up the peg and insert it into the hole of the fixture.
@@ -39,11 +39,11 @@ task:
       - 0.85
       - 1.0
   fixture_version: hole_fixture@1
-  hole_clearance_mm: 3.0
+  hole_clearance_mm: 2.5
   success:
-    min_depth_mm: 20.0
-    max_lateral_mm: 6.0
-    max_tilt_deg: 12.0
+    min_depth_mm: 15.0
+    max_lateral_mm: 5.0
+    max_tilt_deg: 10.0
   allowed_contact:
   - finger-peg
   - peg-fixture
@@ -52,30 +52,30 @@ task:
     max_duration_s: 25.0
     rule: peg released inside the hole, or max_duration_s elapsed
   initial_state_bins:
-    near_left:
-    - 0.45
-    - 0.55
-    - 0.05
-    - 0.15
+    centre: 0
+    plus_x: 1
+    minus_x: 2
+    plus_y: 3
+    minus_y: 4
 capture:
   seed: 7
   session_id: session_001
-  scene_id: scene_a
+  scene_id: cell_a
   operators:
     op_alice:
-      speed: 1.0
-      tremor_mm: 0.4
-      overshoot: 0.05
-      hesitation_s: 0.2
+      speed_scale: 1.0
+      tremor_mm: 0.3
+      overshoot_mm: 3.0
+      hesitation_s: 0.3
     op_bob:
-      speed: 0.8
-      tremor_mm: 0.9
-      overshoot: 0.12
-      hesitation_s: 0.5
+      speed_scale: 1.25
+      tremor_mm: 0.6
+      overshoot_mm: 6.0
+      hesitation_s: 0.6
   object_instances:
   - peg_square_20
   - peg_round_18
-  initial_state_bin: near_left
+  initial_state_bin: centre
   episodes_per_cell: 2
   rates_hz:
     device: 100
@@ -124,6 +124,11 @@ capture:
     gripper: 5.0
     force: 1.5
   calibration:
+    board:
+      inner_corners:
+      - 6
+      - 4
+      square_m: 0.03
     board_views: 12
     probe_views: 3
   workers: 2

@@ -112,7 +112,10 @@ def validate_episode(episode_dir: Path) -> tuple[EpisodeRecord, dict[str, int], 
         video = episode_dir / camera.video_file
         if not video.is_file():
             raise InputError(video, "video file missing", field=f"cameras.{camera.name}.video_file")
-        n_frames, width, height, _fps = probe_video(video)
+        try:
+            n_frames, width, height, _fps = probe_video(video)
+        except InputError as exc:
+            raise InputError(video, str(exc), field=f"cameras.{camera.name}.video_file") from exc
         if (width, height) != (camera.width, camera.height):
             raise InputError(video, f"{width}x{height}, record says {camera.width}x{camera.height}",
                              field=f"cameras.{camera.name}")

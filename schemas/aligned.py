@@ -30,6 +30,7 @@ class AlignedEpisode(StrictModel):
     file: str
     master_stream: str
     n_frames: int
+    trimmed_frames: int = Field(description="master frames outside the span common to all streams")
     fps: float
     calibration_epochs: dict[str, str]
     streams: list[StreamAlignment]

@@ -14,7 +14,7 @@ from schemas.common import StrictModel
 
 
 class SafetyLimits(StrictModel):
-    max_joint_speed_rad_s: float = Field(gt=0)
+    velocity_scale: float = Field(gt=0, le=1, description="fraction of the model's joint velocity limits")
     workspace_min_m: tuple[float, float, float]
     workspace_max_m: tuple[float, float, float]
     force_limit_n: float = Field(gt=0)

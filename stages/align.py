@@ -37,9 +37,8 @@ REGISTRY = Path("data/calibration/registry.json")
 OUT = Path("data/aligned")
 SUMMARY = Path("summaries/align.json")
 
-# Streams whose absence makes a frame meaningless for learning: the aligned
-# episode is cut to the span where all of them have data (pad elsewhere).
-REQUIRED_SPAN = ("joint_state", "gripper_state", "action.sent")
+# The aligned episode is cut to the span where every stream has data, so that an
+# exported frame never carries a value from outside its stream (the trim is recorded).
 
 
 class StreamAge(StrictModel):
@@ -79,12 +78,12 @@ def align_episode(store: RawStore, uuid: str, cfg: AlignConfig, epochs: dict[str
 
     master_name = cfg.master
     t_master_all = times(master_name)
-    start = max(times(name)[0] for name in REQUIRED_SPAN)
-    end = min(times(name)[-1] for name in REQUIRED_SPAN)
+    start = max(times(name)[0] for name in tables)
+    end = min(times(name)[-1] for name in tables)
     keep = (t_master_all >= start) & (t_master_all <= end)
     if keep.sum() < 2:
-        raise InputError(tables[master_name], "fewer than two master frames inside the span of "
-                                              f"{REQUIRED_SPAN}", field="t_event")
+        raise InputError(tables[master_name], "fewer than two master frames inside the span common to all streams",
+                         field="t_event")
     t = t_master_all[keep]
     master_table = loaded[master_name]
     columns: dict[str, np.ndarray] = {
@@ -160,6 +159,7 @@ def align_episode(store: RawStore, uuid: str, cfg: AlignConfig, epochs: dict[str
     entry = store.entry(uuid)
     return AlignedEpisode(
         episode_uuid=uuid, file=out_file.name, master_stream=master_name, n_frames=len(t),
+        trimmed_frames=int((~keep).sum()),
         fps=record.stream(master_name).nominal_rate_hz, calibration_epochs=epochs, streams=alignments,
         raw_hashes=dict(entry.files),
     )

@@ -51,11 +51,10 @@ def detect_corners(image_path: Path, pattern: tuple[int, int]) -> np.ndarray | N
     image = cv2.imread(str(image_path), cv2.IMREAD_GRAYSCALE)
     if image is None:
         raise InputError(image_path, "unreadable calibration image")
-    found, corners = cv2.findChessboardCorners(image, pattern, flags=cv2.CALIB_CB_ADAPTIVE_THRESH)
-    if not found:
-        return None
-    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-3)
-    return cv2.cornerSubPix(image, corners, (3, 3), (-1, -1), criteria)
+    # The sector-based detector is sub-pixel by construction and finds boards at the low
+    # resolutions of the dataset cameras where the classic detector does not.
+    found, corners = cv2.findChessboardCornersSB(image, pattern)
+    return corners.astype(np.float32) if found else None
 
 
 def calibrate_intrinsics(capture: CalibrationCapture, files: dict[str, Path], cfg: CalibrateConfig):

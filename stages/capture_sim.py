@@ -67,7 +67,13 @@ class ClockConfig(StrictModel):
     probe_sigma_s: float = Field(gt=0)
 
 
+class BoardConfig(StrictModel):
+    inner_corners: tuple[int, int]
+    square_m: float = Field(gt=0)
+
+
 class CalibrationCaptureConfig(StrictModel):
+    board: BoardConfig
     board_views: int = Field(ge=3)
     probe_views: int = Field(ge=1)
 
@@ -111,15 +117,41 @@ def plan_episodes(params: CaptureParams) -> list[dict]:
     return plan
 
 
+def sim_spec(params: CaptureParams, item: dict):
+    """Translate params (robot, task card, capture) into the simulator's episode spec."""
+    from demogate.sim.episode import EpisodeSimSpec
+    from demogate.sim.evaluator import InsertionTolerances
+    from demogate.sim.operator import OperatorSpec
+    from demogate.sim.safety import SafetyLimits
+    from demogate.sim.scene import SCENES, PegSpec
+
+    cap, task, robot = params.capture, params.task, params.robot
+    peg = task.object_instances[item["object"]]
+    rates = cap.rates_hz
+    return EpisodeSimSpec(
+        robot=robot.name,
+        operator=OperatorSpec(operator_id=item["operator_id"], **cap.operators[item["operator_id"]].model_dump()),
+        peg=PegSpec(instance_id=item["object"], shape="box" if peg.shape == "square" else "cylinder",
+                    size_m=peg.size_mm * 1e-3, height_m=peg.height_mm * 1e-3, mass_kg=peg.mass_kg,
+                    rgba=tuple(peg.rgba)),
+        scene=SCENES[cap.scene_id], seed=item["seed"], initial_state_bin=task.initial_state_bins[cap.initial_state_bin],
+        device_hz=rates.device, control_hz=rates.control, joint_state_hz=rates.joint_state, gripper_hz=rates.gripper,
+        force_hz=rates.force, camera_fps=rates.camera, image_height=cap.image.height, image_width=cap.image.width,
+        max_duration_s=task.termination.max_duration_s,
+        safety=SafetyLimits(workspace_min_m=tuple(robot.safety.workspace_min_m),
+                            workspace_max_m=tuple(robot.safety.workspace_max_m),
+                            velocity_scale=robot.safety.velocity_scale, force_limit_n=robot.safety.force_limit_n),
+        tolerances=InsertionTolerances(min_depth_m=task.success.min_depth_mm * 1e-3,
+                                       max_lateral_m=task.success.max_lateral_mm * 1e-3,
+                                       max_tilt_deg=task.success.max_tilt_deg),
+    )
+
+
 def simulate_and_record(params: CaptureParams, item: dict, t_host_start: float, out_dir: Path) -> dict:
-    from demogate.sim.episode import simulate_from_config
+    from demogate.sim.episode import simulate_episode
 
     cap = params.capture
-    sim = simulate_from_config(robot=params.robot, task=params.task, operator_id=item["operator_id"],
-                               habits=cap.operators[item["operator_id"]].model_dump(), object_instance=item["object"],
-                               scene_id=cap.scene_id, initial_state_bin=params.task.initial_state_bins[
-                                   cap.initial_state_bin], rates=cap.rates_hz.model_dump(),
-                               image_size=(cap.image.height, cap.image.width), seed=item["seed"])
+    sim = simulate_episode(sim_spec(params, item))
     ctx = EpisodeContext(
         episode_uuid=item["uuid"], session_id=cap.session_id, block_id=item["block_id"],
         index_in_block=item["index"], operator_id=item["operator_id"], object_instance=item["object"],
@@ -140,16 +172,17 @@ def _worker(args):
 
 
 def render_captures(params: CaptureParams, block_id: str, t_host: float, out_dir: Path, seed: int):
-    from demogate.sim.board import BOARD_INNER_CORNERS, BOARD_SQUARE_M, render_board_views
+    from demogate.sim.board import BoardSpec, render_board_views
 
     cap = params.capture
+    board = BoardSpec(inner_corners=tuple(cap.calibration.board.inner_corners), square_m=cap.calibration.board.square_m)
     captures = []
     for k, (purpose, n_views) in enumerate((("calibration", cap.calibration.board_views),
                                             ("probe_open", cap.calibration.probe_views),
                                             ("probe_close", cap.calibration.probe_views))):
         capture_id = f"{block_id}_{purpose}"
         views = render_board_views(params.robot.name, cap.scene_id, n_views, (cap.image.height, cap.image.width),
-                                   seed=seed * 10 + k)
+                                   seed=seed * 10 + k, board=board)
         images = []
         for i, (image, _pose) in enumerate(views):
             rel = f"calibration/{capture_id}/view_{i:02d}.png"
@@ -157,7 +190,7 @@ def render_captures(params: CaptureParams, block_id: str, t_host: float, out_dir
             cv2.imwrite(str(out_dir / rel), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
             images.append(rel)
         captures.append(CalibrationCapture(capture_id=capture_id, purpose=purpose, camera="scene", images=images,
-                                           board_inner_corners=BOARD_INNER_CORNERS, board_square_m=BOARD_SQUARE_M,
+                                           board_inner_corners=board.inner_corners, board_square_m=board.square_m,
                                            t_host=t_host))
     return captures
 

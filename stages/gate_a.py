@@ -80,7 +80,7 @@ def golden_checks(robot: RobotConfig, findings: Findings) -> None:
                           force_limit_n=robot.safety.force_limit_n)
     proj = SafetyProjection(fk, limits)
     hi = proj.q_hi
-    home = np.clip(fk.cell.home_qpos(), proj.q_lo, proj.q_hi)
+    home = np.clip(np.asarray(fk.robot.home_qpos, float), proj.q_lo, proj.q_hi)
     cases = []
     for label, offset, expected in (("below", -0.01, "none"), ("at", 0.0, "none"), ("beyond", 0.2, "joint_limit")):
         start = home.copy()

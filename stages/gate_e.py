@@ -49,7 +49,7 @@ def gate_e(release_dir: Path, aligned_dir: Path, store_root: Path):
     k = min(5, episode.n_frames - 1)
     item = dataset[start + k]
     expected_state = np.hstack([column_array(source, "joint_state.position")[k - 2:k + 1],
-                                column_array(source, "gripper_state.width")[k - 2:k + 1, None]]).astype(np.float32)
+                                column_array(source, "gripper_state.width").reshape(-1, 1)[k - 2:k + 1]]).astype(np.float32)
     window_ok = (item["observation.state"].dtype == torch.float32 and tuple(item["observation.state"].shape)
                  == expected_state.shape and np.allclose(item["observation.state"].numpy(), expected_state, atol=1e-6))
     findings.check("window_values", window_ok, "a 3-frame state window equals the aligned source")

@@ -2,7 +2,7 @@ name: ur5e
 dof: 6
 gripper: robotiq_85
 safety:
-  max_joint_speed_rad_s: 1.5
-  workspace_min_m: [0.25, -0.45, 0.0]
-  workspace_max_m: [0.85, 0.45, 0.55]
-  force_limit_n: 80.0
+  velocity_scale: 1.0
+  workspace_min_m: [0.20, -0.45, 0.02]
+  workspace_max_m: [0.80, 0.45, 0.60]
+  force_limit_n: 60.0

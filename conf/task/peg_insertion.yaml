@@ -5,11 +5,11 @@ object_instances:
   peg_square_20: {shape: square, size_mm: 20.0, height_mm: 60.0, mass_kg: 0.05, rgba: [0.85, 0.3, 0.2, 1.0]}
   peg_round_18: {shape: round, size_mm: 18.0, height_mm: 60.0, mass_kg: 0.04, rgba: [0.2, 0.45, 0.85, 1.0]}
 fixture_version: hole_fixture@1
-hole_clearance_mm: 3.0
+hole_clearance_mm: 2.5
 success:
-  min_depth_mm: 20.0
-  max_lateral_mm: 6.0
-  max_tilt_deg: 12.0
+  min_depth_mm: 15.0
+  max_lateral_mm: 5.0
+  max_tilt_deg: 10.0
 allowed_contact: [finger-peg, peg-fixture, peg-table]
 termination:
   max_duration_s: 25.0

@@ -40,7 +40,7 @@ R_BASE_DEVICE = np.array(
     ]
 )
 
-MODE_SCALES = {"coarse": 2.5, "fine": 0.5}  # robot metres per device metre, by mode
+MODE_SCALES = {"coarse": 4.0, "fine": 1.0}  # robot metres per device metre, by mode
 
 
 # --------------------------------------------------------------------------------------------------

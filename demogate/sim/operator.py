@@ -64,7 +64,13 @@ OPERATORS: dict[str, OperatorSpec] = {
         operator_id="op_b", speed_scale=1.25, tremor_mm=0.6, tremor_hz=7.0, overshoot_mm=6.0,
         hesitation_s=0.6, perception_noise_mm=0.6,
     ),
+    # Not part of the default collection: a shaky, imprecise operator whose insertions sometimes jam.
+    "op_novice": OperatorSpec(
+        operator_id="op_novice", speed_scale=0.9, tremor_mm=1.0, tremor_hz=8.0, overshoot_mm=8.0,
+        hesitation_s=0.8, perception_noise_mm=3.0,
+    ),
 }
+DEFAULT_OPERATORS = ("op_a", "op_b")
 
 
 @dataclass
@@ -218,7 +224,11 @@ class ScriptedOperator:
             # Wrist-camera view of the peg under the gripper: re-centre the grasp on it.
             err = self._seen(obs.peg_bottom_pos)[:2] - obs.tcp_pos[:2]
         else:
-            # Peg over the hole: move so that the seen peg bottom sits on the seen hole axis.
+            # Peg over the hole: move so that the seen peg bottom sits on the seen hole axis. With no peg in
+            # the hand (it stayed on the table) there is nothing to line up and the plan goes on unchanged.
+            if np.linalg.norm(obs.peg_bottom_pos[:2] - obs.tcp_pos[:2]) > 0.03:
+                self.looks.append((key.t, key.look, np.zeros(3)))
+                return
             err = self._seen(obs.hole_top_pos)[:2] - self._seen(obs.peg_bottom_pos)[:2]
         shift = np.array([err[0], err[1], 0.0])
         for later in self.keys[key_idx + 1 :]:
@@ -254,9 +264,13 @@ class ScriptedOperator:
 @dataclass(frozen=True)
 class DeviceSpec:
     rate_hz: float = 100.0
-    workspace_mm: float = 80.0  # half-width of the device's reachable cube
+    workspace_mm: float = 100.0  # half-width of the device's reachable cube
     confidence_mean: float = 0.97
     confidence_noise: float = 0.01
+    # (t_start, duration) windows of lost tracking (confidence 0.1): the mapper holds the target and re-anchors
+    # afterwards, so the robot ends up offset from the intent by the hand motion made during the loss.
+    tracking_dropouts: tuple[tuple[float, float], ...] = ()
+    dropout_confidence: float = 0.1
 
 
 @dataclass
@@ -293,6 +307,7 @@ class TeleopDevice:
         self._dev_rot = np.eye(3)
         self._anchor: _HandAnchor | None = None
         self._mode: str | None = None
+        self._was_lost = False
         # Tremor: two incommensurate sinusoids per axis around the operator's tremor frequency.
         self._tr_f = operator.tremor_hz * self.rng.uniform(0.85, 1.15, size=(2, 3))
         self._tr_ph = self.rng.uniform(0, 2 * np.pi, size=(2, 3))
@@ -301,10 +316,18 @@ class TeleopDevice:
         w = np.sin(2 * np.pi * self._tr_f * t + self._tr_ph)
         return self.op.tremor_mm * 0.5 * w.sum(axis=0)
 
+    def tracking_lost(self, t: float) -> bool:
+        return any(t0 <= t < t0 + dur for t0, dur in self.spec.tracking_dropouts)
+
     def sample(self, t: float, intent: Intent) -> DeviceSample:
         engaged = intent.clutch
+        lost = self.tracking_lost(t)
+        # During a tracking loss the hand keeps following the intent; once tracking returns, the operator
+        # re-takes the mapping from where the robot now is, as the mapper does.
+        recovered = self._was_lost and not lost
+        self._was_lost = lost
         if engaged:
-            if self._anchor is None or intent.mode != self._mode:
+            if self._anchor is None or intent.mode != self._mode or recovered:
                 self._anchor = _HandAnchor(self._dev_pos.copy(), self._dev_rot.copy(), intent.pos.copy(),
                                            intent.rot.copy())
                 self._mode = intent.mode
@@ -324,6 +347,8 @@ class TeleopDevice:
         rot = rad_to_deg(matrix_to_rotvec(self._dev_rot))
         buttons = BUTTON_DEADMAN | (BUTTON_GRIP if intent.grip else 0)
         conf = float(np.clip(self.spec.confidence_mean + self.rng.normal(0, self.spec.confidence_noise), 0, 1))
+        if lost:
+            conf = self.spec.dropout_confidence
         return DeviceSample(t, np.concatenate([pos, rot]), buttons, engaged, intent.mode, conf)
 
 

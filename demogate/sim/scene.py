@@ -76,6 +76,8 @@ class RobotSpec:
     # whose pads rise as they close).
     tcp_offset_m: float = 0.0934
     closing_axis: int = 0  # gripper-root axis (0 = x, 1 = y) along which the fingers close
+    # Wrist camera: (distance off the closing plane, height along the gripper axis), gripper root frame.
+    wrist_camera_offset_m: tuple[float, float] = (0.07, 0.06)
     gripper_max_width_m: float = 0.08
     armature: float = 0.1
 
@@ -126,6 +128,7 @@ ROBOTS: dict[str, RobotSpec] = {
         gripper_root="robotiq_85_adapter_link",
         tcp_offset_m=0.1435,
         closing_axis=1,
+        wrist_camera_offset_m=(0.07, 0.07),
         gripper_max_width_m=0.085,
     ),
 }
@@ -159,7 +162,7 @@ PEGS: dict[str, PegSpec] = {
 class SceneSpec:
     scene_id: str = "cell_a"
     light_level: float = 1.0  # scales the key light and ambient term
-    scene_camera_eye: tuple[float, float, float] = (0.65, -0.65, 0.55)  # world
+    scene_camera_eye: tuple[float, float, float] = (0.50, -0.50, 0.42)  # world
     scene_camera_target: tuple[float, float, float] = (0.05, 0.0, 0.05)
     scene_camera_fovy_deg: float = 50.0
     # Hole fixture and peg bins, in the robot base frame (x forward, y left), metres.
@@ -177,11 +180,11 @@ class SceneSpec:
 SCENES: dict[str, SceneSpec] = {
     "cell_a": SceneSpec(),
     "cell_b": SceneSpec(
-        scene_id="cell_b", light_level=0.55, scene_camera_eye=(0.70, 0.60, 0.50),
+        scene_id="cell_b", light_level=0.55, scene_camera_eye=(0.55, 0.50, 0.40),
         table_rgba=(0.45, 0.47, 0.50, 1.0),
     ),
     "cell_c": SceneSpec(
-        scene_id="cell_c", light_level=1.35, scene_camera_eye=(0.85, 0.0, 0.80),
+        scene_id="cell_c", light_level=1.35, scene_camera_eye=(0.65, 0.0, 0.60),
         scene_camera_target=(0.05, 0.0, 0.0), scene_camera_fovy_deg=45.0,
     ),
 }
@@ -289,6 +292,9 @@ def _prepare_gripper(robot: RobotSpec) -> mujoco.MjSpec:
     g = _load_robotiq85(path) if robot.gripper_kind == "robotiq85" else mujoco.MjSpec.from_file(path)
     if robot.gripper_kind == "robotiq85":
         g.meshdir = os.path.dirname(path)
+    # robosuite's gripper files state joint ranges in radians without a <compiler angle="radian"/>; robosuite
+    # merges them under the robot's compiler. Left at MuJoCo's degree default the 2F-85 would close 0.8 deg.
+    g.compiler.degree = False
     for a in list(g.actuators):
         g.delete(a)
     for s in list(g.sensors):
@@ -395,12 +401,12 @@ def build_spec(robot: RobotSpec, scene: SceneSpec, peg: PegSpec) -> mujoco.MjSpe
     groot.add_site(name="tcp", pos=[0, 0, robot.tcp_offset_m], size=[0.004] * 3, rgba=[1, 0, 1, 0.6], group=3)
     groot.add_site(name="ft_site", pos=[0, 0, 0], size=[0.004] * 3, group=3)
     # Wrist camera: beside the hand, off the closing axis, looking down the fingers at the grasp zone.
-    cam_pos = np.zeros(3)
-    cam_pos[1 - robot.closing_axis] = 0.075
-    cam_target = np.array([0.0, 0.0, robot.tcp_offset_m + 0.06])
+    side = np.zeros(3)
+    side[1 - robot.closing_axis] = 1.0
+    cam_pos = robot.wrist_camera_offset_m[0] * side + np.array([0.0, 0.0, robot.wrist_camera_offset_m[1]])
+    cam_target = np.array([0.0, 0.0, robot.tcp_offset_m + 0.05])
     groot.add_camera(
-        name="wrist", pos=list(cam_pos), quat=list(look_at_quat(cam_pos, cam_target, up=cam_pos / 0.075)),
-        fovy=70.0,
+        name="wrist", pos=list(cam_pos), quat=list(look_at_quat(cam_pos, cam_target, up=side)), fovy=70.0,
     )
     wb.add_camera(
         name="scene", pos=list(scene.scene_camera_eye),

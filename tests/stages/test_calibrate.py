@@ -1,0 +1,24 @@
+import json
+
+import numpy as np
+
+from demogate.io import read_model
+from schemas.calibration import CalibrationRegistry
+
+
+def test_every_episode_links_to_an_epoch(tiny_project):
+    registry = read_model(tiny_project / "data/calibration/registry.json", CalibrationRegistry)
+    manifest = json.loads((tiny_project / "data/raw_store/manifest.json").read_text())
+    linked = {link.episode_uuid: link.epochs for link in registry.links}
+    assert set(linked) == {e["episode_uuid"] for e in manifest["episodes"]}
+    assert all(set(ep.values()) <= registry.epoch_ids() for ep in linked.values())
+
+
+def test_intrinsics_are_estimated_from_the_board(tiny_project):
+    registry = read_model(tiny_project / "data/calibration/registry.json", CalibrationRegistry)
+    for epoch in registry.epochs:
+        K = np.array(epoch.parameters["K"])
+        assert epoch.residual["rms_px"] < 1.0
+        assert K[0, 0] > 0 and abs(K[0, 0] - K[1, 1]) / K[0, 0] < 0.05
+        assert epoch.input_sample_hash and epoch.first_episode and epoch.algorithm_version.startswith("opencv")
+    assert registry.probes and all(p.passed for p in registry.probes)

@@ -1,0 +1,102 @@
+"""Gates A-D: each detector fires on its defect and stays quiet on the clean tiny run."""
+
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from demogate.io import read_model, table_from_columns
+from schemas.common import Verdict
+from schemas.gates import GateReport
+from tests.helpers import run_stage
+
+
+def _report(project, gate):
+    return read_model(project / f"reports/gates/gate_{gate}.json", GateReport)
+
+
+def _codes(report):
+    return {r.code for v in report.episodes for r in v.reasons}
+
+
+def test_clean_run_passes_every_gate(tiny_project):
+    for gate in "abcde":
+        report = _report(tiny_project, gate)
+        assert report.passed and all(c.passed for c in report.checks), (gate, report.checks)
+    assert all(v.verdict == Verdict.PASS for v in _report(tiny_project, "b").episodes)
+
+
+def test_gate_a_golden_samples_and_matrix(tiny_project):
+    report = _report(tiny_project, "a")
+    names = {c.name for c in report.checks}
+    assert {"sign_and_ordering", "saturation_below", "saturation_at", "saturation_beyond", "round_trip_rot6d"} <= names
+    assert report.tables["owner_rate_deadline_failure"] and report.tables["action_dictionary"]
+
+
+def test_gate_a_rejects_an_episode_without_calibration_epoch(project_copy):
+    path = project_copy / "data/calibration/registry.json"
+    registry = json.loads(path.read_text())
+    victim = registry["links"][0]["episode_uuid"]
+    registry["links"] = registry["links"][1:]
+    path.write_text(json.dumps(registry))
+    run_stage(project_copy, "gate_a")
+    verdict = _report(project_copy, "a").verdict_of(victim)
+    assert verdict.verdict == Verdict.REJECT and verdict.reasons[0].code == "no_calibration_epoch"
+
+
+def _edit_stored_record(project, edit):
+    """Corrupt the stored copy (a test of the gate, so the store's immutability is bypassed on purpose)."""
+    manifest = json.loads((project / "data/raw_store/manifest.json").read_text())
+    entry = manifest["episodes"][0]
+    digest = entry["files"]["episode.json"]
+    path = project / "data/raw_store/objects" / digest[:2] / digest
+    path.chmod(0o644)
+    record = json.loads(path.read_text())
+    edit(record)
+    path.write_text(json.dumps(record))
+    return entry["episode_uuid"]
+
+
+def test_gate_b_rejects_a_broken_authority_chain(project_copy):
+    def drop_start(record):
+        record["authority_transitions"] = record["authority_transitions"][1:]
+
+    victim = _edit_stored_record(project_copy, drop_start)
+    run_stage(project_copy, "gate_b")
+    report = _report(project_copy, "b")
+    assert report.verdict_of(victim).verdict == Verdict.REJECT
+    assert "authority_unreconstructable" in _codes(report)
+    others = [v for v in report.episodes if v.episode_uuid != victim]
+    assert all(v.verdict == Verdict.PASS for v in others)
+
+
+def test_gate_c_quarantines_a_failed_closing_probe(project_copy):
+    path = project_copy / "data/calibration/registry.json"
+    registry = json.loads(path.read_text())
+    registry["quarantined_episodes"] = [registry["links"][0]["episode_uuid"]]
+    for probe in registry["probes"]:
+        if probe["purpose"] == "probe_close":
+            probe["passed"] = False
+    path.write_text(json.dumps(registry))
+    run_stage(project_copy, "gate_c")
+    report = _report(project_copy, "c")
+    assert "closing_probe_failed" in _codes(report)
+    assert not next(c for c in report.checks if c.name == "closing_drift_probe").passed
+
+
+def test_gate_d_finds_a_single_frame_teleport(project_copy):
+    index = json.loads((project_copy / "data/aligned/index.json").read_text())
+    episode = index["episodes"][0]
+    path = project_copy / "data/aligned/episodes" / episode["file"]
+    table = pq.read_table(path)
+    q = np.stack(table.column("joint_state.position").to_numpy(zero_copy_only=False))
+    q[len(q) // 2, 0] += 0.5  # one frame 0.5 rad off on the base joint: tens of cm at the TCP
+    columns = {name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names}
+    columns = {k: (np.stack(v) if v.dtype == object and k != "clock_domain" else v) for k, v in columns.items()}
+    columns["joint_state.position"] = q
+    pq.write_table(table_from_columns(columns), path)
+    run_stage(project_copy, "gate_d")
+    report = _report(project_copy, "d")
+    codes = {r.code for r in report.verdict_of(episode["episode_uuid"]).reasons}
+    assert "teleport" in codes and "impossible_velocity" in codes
+    assert report.verdict_of(episode["episode_uuid"]).verdict == Verdict.QUARANTINE

@@ -1,0 +1,11 @@
+import importlib.metadata
+
+
+def test_report_prints_versions_and_dataset_version(tiny_project):
+    md = (tiny_project / "reports/release/report.md").read_text()
+    html = (tiny_project / "reports/release/report.html").read_text()
+    for text in (md, html):
+        assert "release 1.0.0" in text
+        assert importlib.metadata.version("lerobot") in text and importlib.metadata.version("mujoco") in text
+        for section in ("Verdicts", "Calibration epochs", "Splits", "Offline evaluation", "Gate A"):
+            assert section in text
