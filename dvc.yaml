@@ -90,3 +90,4 @@ stages:
            reports/gates/gate_e.json, metrics/train.json, metrics/evaluate.json]
     params: [report]
     outs: [{reports/release: {cache: false}}]
+    metrics: [{summaries/report.json: {cache: false}}]

@@ -70,9 +70,11 @@ def atomic_outputs(*targets: str | Path) -> Iterator[list[Path]]:
     path as if it were the target. On any exception the targets are not touched.
     """
     targets = [Path(t) for t in targets]
-    staging = []
+    staging, created = [], []
     for target in targets:
+        missing = [p for p in reversed(target.parents) if not p.exists()]
         target.parent.mkdir(parents=True, exist_ok=True)
+        created.extend(missing)
         tmp_root = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
         staging.append(tmp_root / target.name)
     try:
@@ -80,6 +82,9 @@ def atomic_outputs(*targets: str | Path) -> Iterator[list[Path]]:
     except BaseException:
         for tmp in staging:
             _force_rmtree(tmp.parent)
+        for directory in reversed(created):  # leave no trace of a failed run, not even empty folders
+            with contextlib.suppress(OSError):
+                directory.rmdir()
         raise
     for target, tmp in zip(targets, staging):
         if not tmp.exists():

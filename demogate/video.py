@@ -135,7 +135,7 @@ def decode_video(path: str | Path) -> np.ndarray:
 
 
 def probe_video(path: str | Path) -> tuple[int, int, int, float]:
-    """Return ``(n_frames, width, height, fps)`` of the first video stream without decoding pixels."""
+    """Return ``(n_frames, width, height, fps)`` of the first video stream, reading every packet but decoding none."""
     path = Path(path)
     if not path.is_file():
         raise VideoError(path, "no such video file")
@@ -144,10 +144,12 @@ def probe_video(path: str | Path) -> tuple[int, int, int, float]:
             if not container.streams.video:
                 raise VideoError(path, "no video stream")
             stream = container.streams.video[0]
-            n_frames = int(stream.frames or 0)
-            if n_frames == 0:
-                # Matroska/WebM headers carry no frame count; counting packets avoids a full decode.
-                n_frames = sum(1 for p in container.demux(stream) if p.size > 0)
+            announced = int(stream.frames or 0)
+            # Counting packets reads the whole file without decoding pixels: a truncated file has fewer
+            # packets than its header announces (and Matroska/WebM headers announce none).
+            n_frames = sum(1 for p in container.demux(stream) if p.size > 0)
+            if announced and n_frames < announced:
+                raise VideoError(path, f"truncated video: {n_frames} of {announced} frames present")
             rate = stream.average_rate or stream.guessed_rate or stream.base_rate
             fps = float(rate) if rate else 0.0
             return n_frames, int(stream.codec_context.width), int(stream.codec_context.height), fps

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field
 
 from schemas.common import StrictModel
 
 
 class TrainMetrics(StrictModel):
+    schema_version: Literal["demogate.train_metrics/1"] = "demogate.train_metrics/1"
     release_version: str
     steps: int
     final_loss: float
@@ -25,5 +28,6 @@ class OfflineMetrics(StrictModel):
 
 
 class EvalMetrics(StrictModel):
+    schema_version: Literal["demogate.eval_metrics/1"] = "demogate.eval_metrics/1"
     release_version: str
     offline: dict[str, OfflineMetrics]

@@ -12,7 +12,7 @@ import importlib.metadata
 import json
 from pathlib import Path
 
-from demogate.io import read_model
+from demogate.io import read_model, write_json
 from demogate.stage import atomic_outputs, load_params, run_stage
 from schemas.calibration import CalibrationRegistry
 from schemas.common import StrictModel
@@ -29,6 +29,7 @@ SPLITS = Path("data/splits")
 TRAIN = Path("metrics/train.json")
 EVAL = Path("metrics/evaluate.json")
 OUT = Path("reports/release")
+SUMMARY = Path("summaries/report.json")
 
 PINNED = ("lerobot", "torch", "mujoco", "mink", "pycolmap", "opencv-python-headless", "av", "dvc", "hydra-core",
           "pydantic", "pyarrow", "numpy")
@@ -141,10 +142,11 @@ def main() -> None:
     sections = build_sections(params.report.title)
     manifest = read_model(RELEASE, ReleaseManifest)
     title = f"{params.report.title} — release {manifest.version}"
-    with atomic_outputs(OUT) as (out,):
+    with atomic_outputs(OUT, SUMMARY) as (out, summary):
         out.mkdir(parents=True)
         (out / "report.md").write_text(to_markdown(title, sections))
         (out / "report.html").write_text(to_html(title, sections))
+        write_json(summary, {"sections": len(sections), "release": manifest.version})
 
 
 if __name__ == "__main__":

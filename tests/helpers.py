@@ -6,6 +6,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -20,6 +21,10 @@ def stage_env() -> dict[str, str]:
     env.setdefault("MUJOCO_GL", "egl")
     env["HF_HUB_OFFLINE"] = "1"
     env["PYTHONPATH"] = ""  # the copy's own packages, never the checkout's
+    # DVC runs stage commands with the `python` on PATH: it must be this environment's.
+    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
+    env.setdefault("DVC_SITE_CACHE_DIR", str(Path(tempfile.gettempdir()) / "demogate-dvc-site-cache"))
+    env.setdefault("DVC_NO_ANALYTICS", "1")
     return env
 
 

@@ -76,3 +76,25 @@ def test_missing_input_exits_nonzero_naming_the_file(tmp_path):
     assert proc.returncode == 2
     assert "data/capture/session.json: file not found" in proc.stderr
     assert run(["ls"], project).stdout.split().count("data") == 0
+
+
+def test_bad_params_leave_existing_artifacts_untouched(project_copy):
+    from tests.helpers import snapshot
+
+    params = yaml.safe_load((project_copy / "params.yaml").read_text())
+    params["align"]["streams"]["joint_state"]["max_age"] = 40.0  # mistyped max_age_ms
+    (project_copy / "params.yaml").write_text(yaml.safe_dump(params))
+    before = snapshot([project_copy / "data/aligned", project_copy / "summaries/align.json"])
+    proc = run_stage(project_copy, "align", check=False)
+    assert proc.returncode == 2 and "align.streams.joint_state.max_age" in proc.stderr
+    assert snapshot([project_copy / "data/aligned", project_copy / "summaries/align.json"]) == before
+
+
+def test_missing_input_leaves_existing_artifacts_untouched(project_copy):
+    from tests.helpers import snapshot
+
+    (project_copy / "data/calibration/registry.json").unlink()
+    before = snapshot([project_copy / "data/aligned"])
+    proc = run_stage(project_copy, "align", check=False)
+    assert proc.returncode == 2 and "data/calibration/registry.json: file not found" in proc.stderr
+    assert snapshot([project_copy / "data/aligned"]) == before

@@ -31,7 +31,6 @@ from demogate.sim.scene import (  # noqa: E402
     build_spec,
     get_robot,
     mat_to_quat,
-    quat_to_mat,
 )
 
 _CV_FROM_MJ = np.diag([1.0, -1.0, -1.0])
@@ -101,8 +100,8 @@ def camera_pose_world(model: mujoco.MjModel, data: mujoco.MjData, camera: str) -
 
 def _board_model(robot: RobotSpec, scene: SceneSpec, board: BoardSpec, width: int, height: int) -> mujoco.MjModel:
     spec = build_spec(robot, scene, PegSpec())
-    spec.visual.global_.offwidth = max(width, 640)
-    spec.visual.global_.offheight = max(height, 480)
+    spec.visual.global_.offwidth = width
+    spec.visual.global_.offheight = height
     png = board_png(board)
     img = cv2.cvtColor(cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
     tex = spec.add_texture(name="chessboard", type=mujoco.mjtTexture.mjTEXTURE_2D)
@@ -125,8 +124,12 @@ def _random_board_pose(rng, T_wc: np.ndarray, K: np.ndarray, board: BoardSpec, w
     w, h = board.size_m
     outline = np.array([[-w / 2, -h / 2, 0], [w / 2, -h / 2, 0], [w / 2, h / 2, 0], [-w / 2, h / 2, 0]])
     f = K[0, 0]
+    # Depths at which the board spans roughly 55-90% of the shorter image side.
+    span_px = f * max(w, h)
+    d_near = span_px / (0.90 * min(width, height))
+    d_far = span_px / (0.55 * min(width, height))
     for _ in range(200):
-        depth = rng.uniform(0.30, 0.55)
+        depth = rng.uniform(d_near, d_far)
         # Keep the board within ~70% of the field of view at that depth.
         u = rng.uniform(0.15, 0.85) * width
         v = rng.uniform(0.15, 0.85) * height
@@ -154,6 +157,24 @@ def _random_board_pose(rng, T_wc: np.ndarray, K: np.ndarray, board: BoardSpec, w
     raise RuntimeError("could not place the chessboard inside the camera view")
 
 
+def _board_unoccluded(model, data, T_wc: np.ndarray, T_wb: np.ndarray, board: BoardSpec) -> bool:
+    """True when rays from the camera to every inner corner and outline corner hit the board first."""
+    w, h = board.size_m
+    inset = 0.98
+    outline = np.array([[-w / 2, -h / 2, 0], [w / 2, -h / 2, 0], [w / 2, h / 2, 0], [-w / 2, h / 2, 0]]) * inset
+    pts_b = np.vstack([board_corner_points(board), outline])
+    pts_w = (T_wb[:3, :3] @ pts_b.T).T + T_wb[:3, 3]
+    board_geom = model.geom("board_geom").id
+    origin = T_wc[:3, 3].copy()
+    geomid = np.zeros(1, np.int32)
+    for p in pts_w:
+        vec = p - origin
+        mujoco.mj_ray(model, data, origin, vec, None, 1, -1, geomid)
+        if geomid[0] != board_geom:
+            return False
+    return True
+
+
 def render_board_views(
     robot: str | RobotSpec = "panda",
     scene: str | SceneSpec | None = None,
@@ -162,12 +183,18 @@ def render_board_views(
     seed: int = 0,
     board: BoardSpec = BoardSpec(),
     camera: str = "scene",
+    supersample: int | None = None,
 ) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Render the board at `n_views` poses. Returns [(RGB uint8 image (H, W, 3), T_world_board 4x4)]."""
+    """Render the board at `n_views` poses. Returns [(RGB uint8 image (H, W, 3), T_world_board 4x4)].
+
+    Use `camera_intrinsics(model, camera, W, H)` at the returned image size (not the supersampled one)."""
     robot = get_robot(robot) if isinstance(robot, str) else robot
     scene = SCENES[scene] if isinstance(scene, str) else (scene or SceneSpec())
     height, width = (image_size, image_size) if isinstance(image_size, int) else image_size
-    model = _board_model(robot, scene, board, width, height)
+    # Supersample then area-average, as a lens and pixel footprint would: without it, small images alias the
+    # square edges into staircases the corner detectors reject.
+    ss = supersample or max(1, int(np.ceil(480 / min(height, width))))
+    model = _board_model(robot, scene, board, width * ss, height * ss)
     data = mujoco.MjData(model)
     mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
     mujoco.mj_forward(model, data)
@@ -180,14 +207,23 @@ def render_board_views(
     opt.sitegroup[:] = 0
     mocap = model.body("board").mocapid[0]
     views = []
-    with mujoco.Renderer(model, height, width) as renderer:
+    with mujoco.Renderer(model, height * ss, width * ss) as renderer:
         for _ in range(n_views):
-            T_wb = _random_board_pose(rng, T_wc, K, board, width, height)
-            data.mocap_pos[mocap] = T_wb[:3, 3]
-            data.mocap_quat[mocap] = mat_to_quat(T_wb[:3, :3])
-            mujoco.mj_forward(model, data)
+            for _attempt in range(100):
+                T_wb = _random_board_pose(rng, T_wc, K, board, width, height)
+                data.mocap_pos[mocap] = T_wb[:3, 3]
+                data.mocap_quat[mocap] = mat_to_quat(T_wb[:3, :3])
+                mujoco.mj_forward(model, data)
+                if _board_unoccluded(model, data, T_wc, T_wb, board):
+                    break
+            else:
+                raise RuntimeError(f"no unoccluded chessboard pose for camera {camera!r}")
             renderer.update_scene(data, camera=camera, scene_option=opt)
-            views.append((renderer.render().copy(), T_wb))
+            img = renderer.render()
+            if ss > 1:
+                # Integer area averaging keeps the pinhole model: K at (W, H) is exact for the result.
+                img = cv2.resize(img, (width, height), interpolation=cv2.INTER_AREA)
+            views.append((img.copy(), T_wb))
     return views
 
 
@@ -207,6 +243,5 @@ __all__ = [
     "board_png",
     "camera_intrinsics",
     "camera_pose_world",
-    "quat_to_mat",
     "render_board_views",
 ]

@@ -10,6 +10,7 @@ which computes them for the state at t before integrating to t + dt. So every sa
 
 from __future__ import annotations
 
+import importlib.metadata
 import os
 from dataclasses import asdict, dataclass, field
 from typing import Callable
@@ -397,6 +398,7 @@ def simulate_episode(
             "model_joint_names": list(robot.model_joint_names),
             "mapper_version": MAPPER_VERSION,
             "model_sha256": cell.sha256,
+            "versions": _versions(),
             "physics_timestep_s": dt,
             "rates_hz": {
                 "device": spec.device_hz, "control": spec.control_hz, "joint_state": spec.joint_state_hz,
@@ -423,6 +425,17 @@ def simulate_episode(
         ),
     )
     return episode
+
+
+def _versions() -> dict[str, str]:
+    # The model XML names mesh files relatively; the asset package version pins their content.
+    out = {}
+    for pkg in ("mujoco", "mink", "daqp", "robosuite", "numpy"):
+        try:
+            out[pkg] = importlib.metadata.version(pkg)
+        except importlib.metadata.PackageNotFoundError:
+            out[pkg] = "absent"
+    return out
 
 
 def _spec_dict(spec: EpisodeSimSpec) -> dict:

@@ -21,7 +21,7 @@ columns of the rotation matrix, flattened column by column: [R00, R10, R20, R01,
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import mink
 import mujoco

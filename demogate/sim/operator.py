@@ -15,7 +15,7 @@ alignment, the grip button and a tracking confidence.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np

@@ -290,8 +290,6 @@ def _load_robotiq85(path: str) -> mujoco.MjSpec:
 def _prepare_gripper(robot: RobotSpec) -> mujoco.MjSpec:
     path = os.path.join(robosuite_assets(), robot.gripper_xml)
     g = _load_robotiq85(path) if robot.gripper_kind == "robotiq85" else mujoco.MjSpec.from_file(path)
-    if robot.gripper_kind == "robotiq85":
-        g.meshdir = os.path.dirname(path)
     # robosuite's gripper files state joint ranges in radians without a <compiler angle="radian"/>; robosuite
     # merges them under the robot's compiler. Left at MuJoCo's degree default the 2F-85 would close 0.8 deg.
     g.compiler.degree = False
@@ -328,8 +326,9 @@ def build_spec(robot: RobotSpec, scene: SceneSpec, peg: PegSpec) -> mujoco.MjSpe
     spec.option.impratio = 10.0
     spec.visual.quality.shadowsize = 0
     spec.visual.quality.offsamples = 0
-    spec.visual.global_.offwidth = 640
-    spec.visual.global_.offheight = 480
+    # Small default offscreen buffer; renderers that need more raise it (episode.py, board.py).
+    spec.visual.global_.offwidth = 256
+    spec.visual.global_.offheight = 256
     spec.visual.headlight.ambient = [0.25 * scene.light_level] * 3
     spec.visual.headlight.diffuse = [0.35 * scene.light_level] * 3
     spec.visual.headlight.specular = [0.05, 0.05, 0.05]

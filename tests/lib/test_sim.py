@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -30,7 +31,7 @@ from demogate.sim.mapper import (  # noqa: E402
     quat_to_rot6d,
     rot6d_to_quat,
 )
-from demogate.sim.operator import OPERATORS  # noqa: E402
+from demogate.sim.operator import OPERATORS, DeviceSpec  # noqa: E402
 from demogate.sim.safety import SafetyLimits, SafetyProjection  # noqa: E402
 from demogate.sim.scene import PEGS, ROBOTS, SceneSpec, build_cell, build_model  # noqa: E402
 
@@ -131,6 +132,23 @@ def test_sent_differs_from_mapped_where_safety_bites(short_episode):
     assert np.all(diff[~bitten] < 1e-12)
 
 
+def test_episode_is_deterministic_and_survives_tracking_loss():
+    spec = EpisodeSimSpec(
+        robot="panda", seed=3, max_duration_s=1.0, render=False,
+        device=DeviceSpec(tracking_dropouts=((0.5, 0.2),)),
+    )
+    a, b = simulate_episode(spec), simulate_episode(spec)
+    np.testing.assert_array_equal(a.joint_state.position, b.joint_state.position)
+    np.testing.assert_array_equal(a.device.axes, b.device.axes)
+    assert a.cameras == {}
+    lost = (a.device.t >= 0.5) & (a.device.t < 0.7)
+    assert np.all(a.device.tracking_confidence[lost] < 0.5)
+    # The mapper holds its target while tracking is lost.
+    held = (a.mapped.t >= 0.56) & (a.mapped.t < 0.7)
+    assert np.ptp(a.mapped.tcp_pos[held], axis=0).max() < 1e-4
+    json.dumps(a.meta)
+
+
 def test_safety_projection_codes():
     fk = ForwardKinematics("panda")
     sp = SafetyProjection(fk, SafetyLimits(force_limit_n=30.0), control_dt=0.02)
@@ -138,9 +156,9 @@ def test_safety_projection_codes():
     sp.reset(q0)
     assert sp.project(q0).rejection_code == "none"
     q = q0.copy()
-    q[3] = 0.5  # joint4 upper limit is -0.0698
+    q[6] = 3.2  # joint7 (flange spin, TCP stays put) upper limit is 2.8973
     r = sp.project(q)
-    assert r.rejection_code == "joint_limit" and r.sent[3] < fk.joint_limits[3, 1]
+    assert r.rejection_code == "joint_limit" and r.sent[6] < fk.joint_limits[6, 1]
     np.testing.assert_allclose(r.projection_delta, r.sent - q)
     sp.reset(q0)
     q = q0.copy()
