@@ -129,7 +129,7 @@ capture:
       - 6
       - 4
       square_m: 0.03
-    board_views: 12
+    board_views: 24
     probe_views: 3
   workers: 2
 ingest:
@@ -139,6 +139,7 @@ calibrate:
   algorithm: opencv.calibrateCamera
   probe_threshold_px: 1.0
   min_views: 6
+  fix_aspect_ratio: true
 align:
   master: camera.wrist
   gripper_method: hold

@@ -14,6 +14,10 @@ from schemas.raw import TIME_COLUMNS, EpisodeRecord, StreamSpec
 from schemas.streams import expected_streams
 
 ARROW_KIND = {"float64": "f", "int64": "i", "bool": "b", "string": "O"}
+# Which stream declares the nominal rate of each rate key of the stream dictionary.
+RATE_STREAMS = {"device": "teleop.raw", "control": "action.sent", "joint_state": "joint_state",
+                "gripper": "gripper_state", "force": "force", "camera": "camera.wrist"}
+_UNIT_RATES = {key: 1.0 for key in RATE_STREAMS}
 
 
 def _check_column(file: Path, table: pa.Table, name: str, spec) -> np.ndarray:
@@ -77,29 +81,27 @@ def validate_stream(file: Path, spec: StreamSpec, expected: StreamSpec) -> int:
     return len(seq)
 
 
+def contract_streams(record: EpisodeRecord) -> dict[str, StreamSpec]:
+    """The stream dictionary this episode must follow, at the nominal rates it declares."""
+    rates = {key: record.stream(name).nominal_rate_hz for key, name in RATE_STREAMS.items()}
+    return {s.name: s for s in expected_streams(record.joint_names, rates)}
+
+
 def validate_episode(episode_dir: Path) -> tuple[EpisodeRecord, dict[str, int], dict[str, int]]:
     """Validate a raw episode directory; return the record, stream row counts and video frame counts."""
     record = read_model(episode_dir / "episode.json", EpisodeRecord)
     if len(record.joint_names) != record.dof:
         raise InputError(episode_dir / "episode.json", f"{len(record.joint_names)} joint names for dof {record.dof}",
                          field="joint_names")
-    rates = {
-        "device": record.stream("teleop.raw").nominal_rate_hz,
-        "control": record.stream("action.sent").nominal_rate_hz,
-        "joint_state": record.stream("joint_state").nominal_rate_hz,
-        "gripper": record.stream("gripper_state").nominal_rate_hz,
-        "force": record.stream("force").nominal_rate_hz,
-        "camera": record.stream("camera.wrist").nominal_rate_hz,
-    } if _has_all(record) else None
-    if rates is None:
-        missing = sorted({s.name for s in expected_streams(record.joint_names, _unit_rates())} -
-                         {s.name for s in record.streams})
-        raise InputError(episode_dir / "episode.json", f"stream(s) {missing} missing", field="streams")
-    expected = {s.name: s for s in expected_streams(record.joint_names, rates)}
     declared = {s.name for s in record.streams}
-    if declared - set(expected):
-        raise InputError(episode_dir / "episode.json", f"undeclared stream(s) {sorted(declared - set(expected))}",
+    contract = {s.name for s in expected_streams(record.joint_names, _UNIT_RATES)}
+    if contract - declared:
+        raise InputError(episode_dir / "episode.json", f"stream(s) {sorted(contract - declared)} missing",
                          field="streams")
+    if declared - contract:
+        raise InputError(episode_dir / "episode.json", f"undeclared stream(s) {sorted(declared - contract)}",
+                         field="streams")
+    expected = contract_streams(record)
     domains = {d.name for d in record.clock_domains}
     samples = {}
     for spec in record.streams:
@@ -124,12 +126,3 @@ def validate_episode(episode_dir: Path) -> tuple[EpisodeRecord, dict[str, int], 
                                     "(truncated video?)", field=f"cameras.{camera.name}.video_file")
         frames[camera.name] = n_frames
     return record, samples, frames
-
-
-def _unit_rates() -> dict[str, float]:
-    return {k: 1.0 for k in ("device", "control", "joint_state", "gripper", "force", "camera")}
-
-
-def _has_all(record: EpisodeRecord) -> bool:
-    names = {s.name for s in record.streams}
-    return all(s.name in names for s in expected_streams(record.joint_names, _unit_rates()))

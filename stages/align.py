@@ -56,7 +56,7 @@ class AlignParams(StrictModel):
     align: AlignConfig
 
 
-def _method(stream: str, field: str, cfg: AlignConfig) -> str:
+def _method(stream: str, cfg: AlignConfig) -> str:
     if stream.startswith("camera."):
         return "nearest"
     if stream.startswith("action.") or stream == "teleop.raw":
@@ -112,7 +112,7 @@ def align_episode(store: RawStore, uuid: str, cfg: AlignConfig, epochs: dict[str
         for field, col in spec.columns.items():
             if col.dtype not in ("float64",) and not spec.name.startswith("camera."):
                 continue
-            method = _method(spec.name, field, cfg)
+            method = _method(spec.name, cfg)
             if method == "nearest":
                 if field != "frame_index":
                     continue
@@ -148,7 +148,7 @@ def align_episode(store: RawStore, uuid: str, cfg: AlignConfig, epochs: dict[str
                                             + master_clock.offset_uncertainty_s + exposure)
         finite = age[np.isfinite(age)]
         alignments.append(StreamAlignment(
-            stream=spec.name, method=_method(spec.name, "", cfg), max_age_s=ages.max_age_ms * 1e-3,
+            stream=spec.name, method=_method(spec.name, cfg), max_age_s=ages.max_age_ms * 1e-3,
             stale_age_s=ages.stale_age_ms * 1e-3, offset_s=clock.offset_s,
             offset_uncertainty_s=clock.offset_uncertainty_s,
             mask_counts={k: int(v.sum()) for k, v in masks.items()},

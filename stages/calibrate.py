@@ -34,6 +34,7 @@ class CalibrateConfig(StrictModel):
     algorithm: str
     probe_threshold_px: float = Field(gt=0)
     min_views: int = Field(ge=3)
+    fix_aspect_ratio: bool = Field(description="assume square pixels (fx = fy)")
 
 
 class CalibrateParams(StrictModel):
@@ -70,8 +71,10 @@ def calibrate_intrinsics(capture: CalibrationCapture, files: dict[str, Path], cf
     if len(obj) < cfg.min_views:
         raise InputError(files[capture.images[0]], f"board found in {len(obj)} of {len(capture.images)} views, "
                                                     f"need {cfg.min_views}", field=f"captures.{capture.capture_id}")
-    rms, K, dist, _rvecs, _tvecs = cv2.calibrateCamera(obj, img, size, None, None)
-    return float(rms), K, dist.ravel(), len(obj)
+    flags = cv2.CALIB_FIX_ASPECT_RATIO if cfg.fix_aspect_ratio else 0
+    K0 = np.eye(3)  # with FIX_ASPECT_RATIO OpenCV keeps fx/fy of the initial guess: square pixels
+    rms, K, dist, _rvecs, _tvecs = cv2.calibrateCamera(obj, img, size, K0, None, flags=flags)
+    return float(rms), K, dist.ravel(), len(obj), size
 
 
 def probe_reprojection(capture: CalibrationCapture, files: dict[str, Path], K: np.ndarray,
@@ -104,14 +107,15 @@ def calibrate_session(store_root: Path, cfg: CalibrateConfig) -> CalibrationRegi
                                                             f"camera {cfg.camera}", field="captures")
         capture = by_purpose["calibration"]
         files = store.capture_files(capture.capture_id)
-        rms, K, dist, used = calibrate_intrinsics(capture, files, cfg)
+        rms, K, dist, used, size = calibrate_intrinsics(capture, files, cfg)
         entity = f"camera.{cfg.camera}.intrinsics"
         epoch_id = f"{entity}@{block.block_id}"
         first, last = (block.episode_uuids[0], block.episode_uuids[-1]) if block.episode_uuids else (None, None)
         epochs.append(CalibrationEpoch(
             epoch_id=epoch_id, entity=entity, algorithm=cfg.algorithm, algorithm_version=ALGORITHM_VERSION,
             input_sample_hash=sha256_json({n: str(files[n].name) for n in capture.images}),
-            parameters={"K": K.tolist(), "dist": dist.tolist()}, residual={"rms_px": rms},
+            parameters={"K": K.tolist(), "dist": dist.tolist(), "image_size": [float(v) for v in size]},
+            residual={"rms_px": rms},
             validation_poses=used, operator="calibration_owner", time=capture.t_host,
             first_episode=first, last_episode=last, block_id=block.block_id,
         ))

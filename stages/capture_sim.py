@@ -195,6 +195,16 @@ def render_captures(params: CaptureParams, block_id: str, t_host: float, out_dir
     return captures
 
 
+def camera_truth(params: CaptureParams) -> dict:
+    """True intrinsics of the scene camera, which calibrate must recover without reading them."""
+    from demogate.sim.board import board_model_for, camera_intrinsics
+
+    cap = params.capture
+    size = (cap.image.height, cap.image.width)
+    model = board_model_for(params.robot.name, cap.scene_id, size)
+    return {"scene": {"K": camera_intrinsics(model, "scene", cap.image.width, cap.image.height).tolist()}}
+
+
 def capture_session(params: CaptureParams, out_dir: Path, truth_dir: Path) -> dict:
     cap = params.capture
     plan = plan_episodes(params)
@@ -225,6 +235,7 @@ def capture_session(params: CaptureParams, out_dir: Path, truth_dir: Path) -> di
         session_id=cap.session_id, robot=params.robot.name, task_card_version=params.task.card_version,
         recorder_version=RECORDER_VERSION, blocks=blocks))
     truth_dir.mkdir(parents=True, exist_ok=True)
+    write_json(truth_dir / "session.json", {"cameras": camera_truth(params)})
     for truth in truths:
         write_json(truth_dir / f"{truth['episode_uuid']}.json", truth)
     successes = sum(bool(t["outcome"]["success"]) for t in truths)

@@ -37,6 +37,8 @@ OUT = Path("data/release")
 LINEAGE = Path("data/release_lineage.json")
 SUMMARY = Path("summaries/convert.json")
 
+# Params sections that shaped the release (train/evaluate/report do not).
+UPSTREAM_PARAMS = ("robot", "task", "capture", "ingest", "calibrate", "align", "qa", "split", "convert")
 MASKED_STREAMS = ("camera.scene", "joint_state", "gripper_state", "force", "action.sent", "action.mapped",
                   "teleop.raw")
 
@@ -183,6 +185,7 @@ def convert(params: ConvertParams, out_dir: Path) -> tuple[ReleaseManifest, int]
             safety[event.kind.value] = safety.get(event.kind.value, 0) + 1
     delta = np.concatenate(delta)
     params_all = read_params()
+    upstream = {k: params_all[k] for k in UPSTREAM_PARAMS if k in params_all}
     manifest = ReleaseManifest(
         version=params.convert.version, parent_version=params.convert.parent_version,
         repo_id=params.convert.repo_id, dataset_dir="dataset", fps=fps, robot=params.robot.name,
@@ -194,7 +197,7 @@ def convert(params: ConvertParams, out_dir: Path) -> tuple[ReleaseManifest, int]
         projection={"projected_fraction": projected / max(total, 1), "max_delta_rad": float(delta.max()),
                     "mean_delta_rad": float(delta.mean())},
         safety_counts=safety,
-        params_hash=sha256_json({k: params_all[k] for k in sorted(params_all)}),
+        params_hash=sha256_json(upstream),
         input_hashes={"raw_store_manifest": sha256_file(STORE / "manifest.json"),
                       "aligned_index": sha256_file(ALIGNED / "index.json"),
                       **{f"split:{n}": s.query_hash for n, s in splits.items()}},

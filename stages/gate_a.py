@@ -22,10 +22,10 @@ from demogate.sim import mapper
 from demogate.sim.kinematics import ForwardKinematics
 from demogate.sim.safety import SafetyLimits, SafetyProjection
 from demogate.stage import atomic_outputs, load_params, run_stage
+from demogate.validate import contract_streams
 from schemas.calibration import CalibrationRegistry
 from schemas.common import StrictModel, Verdict
 from schemas.config import RobotConfig
-from schemas.streams import expected_streams
 
 STORE = Path("data/raw_store")
 REGISTRY = Path("data/calibration/registry.json")
@@ -104,10 +104,7 @@ def gate_a(store_root: Path, registry_file: Path, robot: RobotConfig, qa: QAConf
     dictionary = []
     for uuid in store.episode_uuids:
         record = store.record(uuid)
-        rates = {k: record.stream(n).nominal_rate_hz for k, n in (
-            ("device", "teleop.raw"), ("control", "action.sent"), ("joint_state", "joint_state"),
-            ("gripper", "gripper_state"), ("force", "force"), ("camera", "camera.wrist"))}
-        expected = {s.name: s for s in expected_streams(record.joint_names, rates)}
+        expected = contract_streams(record)
         for spec in record.streams:
             if spec.columns != expected[spec.name].columns or spec.clock_domain != expected[spec.name].clock_domain:
                 findings.flag(uuid, Verdict.REJECT, "units_or_frames_unclear",

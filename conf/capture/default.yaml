@@ -26,6 +26,6 @@ clocks:                       # true offsets/drift of each domain vs the host; t
 transport_ms: {device: 2.0, joint_state: 1.0, gripper: 5.0, force: 1.5}
 calibration:
   board: {inner_corners: [6, 4], square_m: 0.03}
-  board_views: 12
+  board_views: 24
   probe_views: 3
 workers: 2

@@ -5,7 +5,7 @@ capture:
   operators:
     op_alice: {speed_scale: 1.4, tremor_mm: 0.3, overshoot_mm: 3.0, hesitation_s: 0.0}
     op_bob: {speed_scale: 1.4, tremor_mm: 0.6, overshoot_mm: 6.0, hesitation_s: 0.0}
-  calibration: {board_views: 8, probe_views: 2}
+  calibration: {board_views: 24, probe_views: 2}
 calibrate:
   min_views: 6
 split:

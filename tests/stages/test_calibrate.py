@@ -16,9 +16,11 @@ def test_every_episode_links_to_an_epoch(tiny_project):
 
 def test_intrinsics_are_estimated_from_the_board(tiny_project):
     registry = read_model(tiny_project / "data/calibration/registry.json", CalibrationRegistry)
+    truth = np.array(json.loads((tiny_project / "data/capture_truth/session.json").read_text())["cameras"]["scene"]["K"])
     for epoch in registry.epochs:
         K = np.array(epoch.parameters["K"])
         assert epoch.residual["rms_px"] < 1.0
-        assert K[0, 0] > 0 and abs(K[0, 0] - K[1, 1]) / K[0, 0] < 0.05
+        assert abs(K[0, 0] - truth[0, 0]) / truth[0, 0] < 0.05, (K, truth)
+        assert np.hypot(K[0, 2] - truth[0, 2], K[1, 2] - truth[1, 2]) < 5.0
         assert epoch.input_sample_hash and epoch.first_episode and epoch.algorithm_version.startswith("opencv")
     assert registry.probes and all(p.passed for p in registry.probes)
