@@ -186,7 +186,7 @@ convert:
   video_codec: libx264
 train:
   split: split_in_domain
-  steps: 60
+  steps: 600
   batch_size: 8
   lr: 0.0001
   chunk_size: 10
@@ -198,7 +198,7 @@ train:
   dim_feedforward: 512
   vision_backbone: resnet18
   seed: 1
-  log_every: 10
+  log_every: 50
 evaluate:
   splits:
   - split_in_domain

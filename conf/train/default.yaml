@@ -1,5 +1,5 @@
 split: split_in_domain
-steps: 60
+steps: 600
 batch_size: 8
 lr: 1.0e-4
 chunk_size: 10
@@ -11,4 +11,4 @@ n_heads: 4
 dim_feedforward: 512
 vision_backbone: resnet18
 seed: 1
-log_every: 10
+log_every: 50
