@@ -58,6 +58,16 @@ task:
     plus_y: 3
     minus_y: 4
 capture:
+  camera_regime:
+    name: healthy
+    drop_probability: 0.026
+    transport_ms: 30.0
+    transport_jitter_ms: 3.0
+    exposure_ms: 8.0
+    burst_probability: 0.0
+    burst_max_frames: 1
+    reorder_probability: 0.0
+    duplicate_probability: 0.0
   seed: 7
   session_id: session_001
   scene_id: cell_a
@@ -87,12 +97,6 @@ capture:
   image:
     width: 96
     height: 96
-  camera_regime:
-    name: healthy
-    drop_probability: 0.026
-    transport_ms: 30.0
-    transport_jitter_ms: 3.0
-    exposure_ms: 8.0
   clocks:
     device:
       offset_s: 0.0125
@@ -140,6 +144,7 @@ calibrate:
   probe_threshold_px: 1.0
   min_views: 6
   fix_aspect_ratio: true
+  distortion: k1k2
 align:
   master: camera.wrist
   gripper_method: hold

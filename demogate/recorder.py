@@ -38,15 +38,44 @@ class ClockTruth:
     offset_s: float
     drift_ppm: float
     probe_sigma_s: float
+    # Defects the sync probe does not see: a constant delay (seed 002's ~333 ms encoder
+    # delay) and a step of the clock at some episode time.
+    unmodelled_offset_s: float = 0.0
+    jump_at_s: float | None = None
+    jump_s: float = 0.0
 
 
 @dataclass(frozen=True)
 class CameraRegime:
+    """How a camera link delivers frames: independent drops, drop bursts, late and repeated deliveries."""
+
     name: str
     drop_probability: float
     transport_ms: float
     transport_jitter_ms: float
     exposure_ms: float
+    burst_probability: float = 0.0
+    burst_max_frames: int = 1
+    reorder_probability: float = 0.0
+    duplicate_probability: float = 0.0
+
+
+def camera_keep_mask(rng: np.random.Generator, n: int, regime: CameraRegime) -> np.ndarray:
+    """Frames that survive the link: a burst drops 1..burst_max_frames consecutive frames."""
+    keep = np.ones(n, bool)
+    burst_left, recovering = 0, False
+    for i in range(1, n):  # the first frame anchors the episode start for every reader
+        if burst_left:
+            keep[i], burst_left = False, burst_left - 1
+            recovering = burst_left == 0
+        elif recovering:
+            recovering = False  # a link that just recovered delivers at least one frame
+        elif rng.random() < regime.burst_probability:
+            burst_left = int(rng.integers(0, regime.burst_max_frames))
+            keep[i], recovering = False, burst_left == 0
+        else:
+            keep[i] = rng.random() >= regime.drop_probability
+    return keep
 
 
 @dataclass(frozen=True)
@@ -87,7 +116,11 @@ def _recorded_clock(rng: np.random.Generator, name: str, truth: ClockTruth) -> C
 
 def _stamp(t_true: np.ndarray, ctx: EpisodeContext, domain: str) -> np.ndarray:
     truth = ctx.clocks[domain]
-    return host_to_domain(t_true + ctx.t_host_start, truth.offset_s, truth.drift_ppm)
+    t_true = np.asarray(t_true, dtype=np.float64)
+    stamped = host_to_domain(t_true + ctx.t_host_start, truth.offset_s, truth.drift_ppm) + truth.unmodelled_offset_s
+    if truth.jump_at_s is not None:
+        stamped = stamped + np.where(t_true >= truth.jump_at_s, truth.jump_s, 0.0)
+    return stamped
 
 
 def _safety_events(sent, t0: float) -> list[SafetyEvent]:
@@ -169,22 +202,34 @@ def record_episode(sim, ctx: EpisodeContext, out_dir: Path) -> dict:
     camera_truth = {}
     for name in CAMERAS:
         t_mid, images = sim.cameras[name]
-        keep = rng.random(len(t_mid)) >= regime.drop_probability
-        keep[0] = True  # the first frame anchors the episode start for every reader
+        keep = camera_keep_mask(rng, len(t_mid), regime)
+        kept = np.flatnonzero(keep)
+        # A duplicate delivery hands the same frame (same seq, same exposure) to the recorder twice.
+        duplicated = rng.random(len(kept)) < regime.duplicate_probability
+        duplicated[0] = False
+        rows = np.repeat(kept, np.where(duplicated, 2, 1))
         domain = f"camera_{name}"
-        t_true = np.asarray(t_mid)[keep]
+        t_true = np.asarray(t_mid)[rows]
         cols = base(t_true, domain, transport_ms=regime.transport_ms + regime.exposure_ms / 2,
                     jitter_ms=regime.transport_jitter_ms)
-        cols["seq"] = np.flatnonzero(keep).astype(np.int64)  # gaps in seq are the drops
-        cols["frame_index"] = np.arange(int(keep.sum()), dtype=np.int64)
-        cols["exposure_s"] = np.full(int(keep.sum()), regime.exposure_ms * 1e-3)
+        period = 1.0 / ctx.rates_hz["camera"]
+        late = rng.random(len(rows)) < regime.reorder_probability
+        late[0] = False
+        # A late frame arrives after its successor: the recorder logs it out of arrival order.
+        cols["t_arrival"] = cols["t_arrival"] + np.where(late, rng.uniform(1.2, 2.5, len(rows)) * period, 0.0)
+        cols["seq"] = rows.astype(np.int64)  # gaps in seq are the drops, repeats the duplicates
+        cols["frame_index"] = np.arange(len(rows), dtype=np.int64)
+        cols["exposure_s"] = np.full(len(rows), regime.exposure_ms * 1e-3)
         write_table(out_dir / f"camera.{name}.parquet", cols)
         video = f"camera.{name}.mp4"
-        encode_video(out_dir / video, images[keep], fps=int(ctx.rates_hz["camera"]), codec=VIDEO_CODEC)
+        encode_video(out_dir / video, images[rows], fps=int(ctx.rates_hz["camera"]), codec=VIDEO_CODEC)
         h, w = images.shape[1:3]
         cameras.append(CameraSpec(name=name, video_file=video, stream=f"camera.{name}", width=int(w),
                                   height=int(h), codec=VIDEO_CODEC))
-        camera_truth[name] = {"frames_rendered": int(len(t_mid)), "frames_dropped": int((~keep).sum())}
+        gaps = np.diff(np.asarray(t_mid)[kept])
+        camera_truth[name] = {"frames_rendered": int(len(t_mid)), "frames_dropped": int((~keep).sum()),
+                              "drop_fraction": float((~keep).mean()), "max_gap_s": float(gaps.max(initial=0.0)),
+                              "duplicates": int(duplicated.sum()), "late_deliveries": int(late.sum())}
 
     duration = float(max(js.t[-1], sent.t[-1]))
     outcome = sim.outcome

@@ -65,13 +65,20 @@ def validate_stream(file: Path, spec: StreamSpec, expected: StreamSpec) -> int:
     seq = column_array(table, "seq", file)
     if len(seq) == 0:
         raise InputError(file, "stream has no samples", field="seq")
-    if np.any(np.diff(seq) <= 0):
-        row = int(np.argmax(np.diff(seq) <= 0)) + 1
-        raise InputError(file, f"sequence not strictly increasing at row {row}", field="seq")
+    if np.any(np.diff(seq) < 0):
+        row = int(np.argmax(np.diff(seq) < 0)) + 1
+        raise InputError(file, f"sequence decreases at row {row}", field="seq")
     for name in ("t_event", "t_arrival"):
         t = column_array(table, name, file)
         if not np.all(np.isfinite(t)):
             raise InputError(file, "non-finite timestamp", field=name)
+    # A repeated sequence number is a duplicate delivery (kept in raw, counted by gate B) only if it
+    # repeats the same event; a different event under an old number is a malformed record.
+    t_event = column_array(table, "t_event", file)
+    repeat = np.flatnonzero(np.diff(seq) == 0)
+    if repeat.size and not np.all(t_event[repeat + 1] == t_event[repeat]):
+        row = int(repeat[t_event[repeat + 1] != t_event[repeat]][0]) + 1
+        raise InputError(file, f"sequence number repeated with another event time at row {row}", field="seq")
     domains = set(column_array(table, "clock_domain", file).tolist())
     if domains != {spec.clock_domain}:
         raise InputError(file, f"rows stamped in {sorted(domains)}, stream declares {spec.clock_domain!r}",

@@ -66,11 +66,19 @@ def _method(stream: str, cfg: AlignConfig) -> str:
     return "linear"
 
 
+def first_deliveries(table):
+    """Drop repeated deliveries of one sample (same seq): a duplicate is not a new observation."""
+    seq = column_array(table, "seq")
+    first = np.ones(len(seq), bool)
+    first[1:] = seq[1:] != seq[:-1]
+    return table if first.all() else table.filter(first)
+
+
 def align_episode(store: RawStore, uuid: str, cfg: AlignConfig, epochs: dict[str, str],
                   out_file: Path) -> AlignedEpisode:
     record = store.record(uuid)
     tables = {s.name: store.path(uuid, s.file) for s in record.streams}
-    loaded = {name: read_table(path) for name, path in tables.items()}
+    loaded = {name: first_deliveries(read_table(path)) for name, path in tables.items()}
 
     def times(name):
         spec = record.stream(name)

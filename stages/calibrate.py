@@ -10,6 +10,7 @@ closing probe quarantines the block's episodes; it deletes nothing.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -35,6 +36,7 @@ class CalibrateConfig(StrictModel):
     probe_threshold_px: float = Field(gt=0)
     min_views: int = Field(ge=3)
     fix_aspect_ratio: bool = Field(description="assume square pixels (fx = fy)")
+    distortion: Literal["k1k2", "full"] = Field(description="k1k2: radial k1, k2 only; full: OpenCV's 5 terms")
 
 
 class CalibrateParams(StrictModel):
@@ -72,6 +74,10 @@ def calibrate_intrinsics(capture: CalibrationCapture, files: dict[str, Path], cf
         raise InputError(files[capture.images[0]], f"board found in {len(obj)} of {len(capture.images)} views, "
                                                     f"need {cfg.min_views}", field=f"captures.{capture.capture_id}")
     flags = cv2.CALIB_FIX_ASPECT_RATIO if cfg.fix_aspect_ratio else 0
+    if cfg.distortion == "k1k2":
+        # At dataset resolutions k3 and tangential terms are not observable and only trade off against
+        # the principal point.
+        flags |= cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST
     K0 = np.eye(3)  # with FIX_ASPECT_RATIO OpenCV keeps fx/fy of the initial guess: square pixels
     rms, K, dist, _rvecs, _tvecs = cv2.calibrateCamera(obj, img, size, K0, None, flags=flags)
     return float(rms), K, dist.ravel(), len(obj), size

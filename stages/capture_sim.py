@@ -17,7 +17,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from demogate.io import write_json, write_model
 from demogate.recorder import RECORDER_VERSION, CameraRegime, ClockTruth, EpisodeContext, record_episode
@@ -59,12 +59,19 @@ class CameraRegimeConfig(StrictModel):
     transport_ms: float = Field(ge=0)
     transport_jitter_ms: float = Field(ge=0)
     exposure_ms: float = Field(gt=0)
+    burst_probability: float = Field(ge=0, lt=1)
+    burst_max_frames: int = Field(ge=1)
+    reorder_probability: float = Field(ge=0, lt=1)
+    duplicate_probability: float = Field(ge=0, lt=1)
 
 
 class ClockConfig(StrictModel):
     offset_s: float
     drift_ppm: float
     probe_sigma_s: float = Field(gt=0)
+    unmodelled_offset_s: float = 0.0
+    jump_at_s: float | None = None
+    jump_s: float = 0.0
 
 
 class BoardConfig(StrictModel):
@@ -99,6 +106,31 @@ class CaptureParams(StrictModel):
     robot: RobotConfig
     task: TaskCard
     capture: CaptureConfig
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "CaptureParams":
+        """Cross-section checks; each error names the key a person has to fix."""
+        from demogate.sim.scene import INITIAL_STATE_BINS, PHYSICS_TIMESTEP_S, SCENES
+
+        cap = self.capture
+        physics_hz = 1.0 / PHYSICS_TIMESTEP_S
+        for key, rate in cap.rates_hz.model_dump().items():
+            if rate > physics_hz:
+                raise ValueError(f"capture.rates_hz.{key}: {rate} Hz is above the physics rate {physics_hz:.0f} Hz")
+        unknown = [o for o in cap.object_instances if o not in self.task.object_instances]
+        if unknown:
+            raise ValueError(f"capture.object_instances: {unknown} not in the task card's object_instances")
+        if cap.scene_id not in SCENES:
+            raise ValueError(f"capture.scene_id: {cap.scene_id!r} is not one of {sorted(SCENES)}")
+        if cap.initial_state_bin not in self.task.initial_state_bins:
+            raise ValueError(f"capture.initial_state_bin: {cap.initial_state_bin!r} not in task.initial_state_bins")
+        bad_bins = [k for k, v in self.task.initial_state_bins.items() if not 0 <= v < len(INITIAL_STATE_BINS)]
+        if bad_bins:
+            raise ValueError(f"task.initial_state_bins: {bad_bins} outside the simulator's {len(INITIAL_STATE_BINS)} bins")
+        missing_clocks = {"device", "controller", "gripper", "ft_sensor", "camera_wrist", "camera_scene"} - set(cap.clocks)
+        if missing_clocks:
+            raise ValueError(f"capture.clocks: missing {sorted(missing_clocks)}")
+        return self
 
 
 def plan_episodes(params: CaptureParams) -> list[dict]:
@@ -195,6 +227,24 @@ def render_captures(params: CaptureParams, block_id: str, t_host: float, out_dir
     return captures
 
 
+def coverage_table(plan: list[dict], truths: list[dict], cap: CaptureConfig) -> dict:
+    """Episodes per cell of operator x object x scene x block x initial-state bin; empty cells listed."""
+    outcome = {t["episode_uuid"]: t["outcome"] for t in truths}
+    cells: dict[str, dict] = {}
+    for item in plan:
+        key = "|".join((item["operator_id"], item["object"], cap.scene_id, item["block_id"], cap.initial_state_bin))
+        cell = cells.setdefault(key, {"episodes": 0, "successes": 0, "failures": 0})
+        cell["episodes"] += 1
+        ok = bool(outcome[item["uuid"]]["success"])
+        cell["successes" if ok else "failures"] += 1
+    blocks = sorted({i["block_id"] for i in plan})
+    empty = ["|".join((op, obj, cap.scene_id, block, cap.initial_state_bin))
+             for op in cap.operators for obj in cap.object_instances for block in blocks
+             if "|".join((op, obj, cap.scene_id, block, cap.initial_state_bin)) not in cells]
+    return {"axes": ["operator", "object_instance", "scene", "block", "initial_state_bin"], "cells": cells,
+            "empty_cells": empty}
+
+
 def camera_truth(params: CaptureParams) -> dict:
     """True intrinsics of the scene camera, which calibrate must recover without reading them."""
     from demogate.sim.board import board_model_for, camera_intrinsics
@@ -238,6 +288,8 @@ def capture_session(params: CaptureParams, out_dir: Path, truth_dir: Path) -> di
     write_json(truth_dir / "session.json", {"cameras": camera_truth(params)})
     for truth in truths:
         write_json(truth_dir / f"{truth['episode_uuid']}.json", truth)
+    coverage = coverage_table(plan, truths, cap)
+    write_json(out_dir / "coverage.json", coverage)
     successes = sum(bool(t["outcome"]["success"]) for t in truths)
     return {"episodes": len(truths), "successes": successes, "operators": len(cap.operators),
             "object_instances": len(cap.object_instances),

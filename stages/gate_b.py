@@ -1,8 +1,8 @@
 """gate_b, dry capture: can event/arrival times, sequences, drops/reorder and authority be reconstructed?
 
-Per episode: every stream's sequence is strictly increasing (ingest guarantees it;
-here gaps are counted as drops), arrivals that overtake earlier samples are counted
-as reorder, no sample arrives before its own event time (beyond the clock
+Per episode: every stream's sequence never decreases (ingest guarantees it; here
+gaps are counted as drops and repeats as duplicate deliveries), arrivals that
+overtake earlier samples are counted as reorder, no sample arrives before its own event time (beyond the clock
 uncertainty), and the authority transitions form an unbroken chain of the
 state machine whose sent-action sequences exist.
 """
@@ -81,7 +81,9 @@ def check_episode(store: RawStore, uuid: str, qa: QAConfig, findings: Findings) 
         clock = record.clock(spec.clock_domain)
         event_host = domain_to_host(column_array(table, "t_event"), clock.offset_s, clock.drift_ppm)
         expected = int(seq[-1] - seq[0] + 1)
-        drops = expected - len(seq)
+        unique = len(np.unique(seq))
+        drops = expected - unique
+        duplicates = len(seq) - unique
         reorder = int(np.sum(np.diff(arrival) < 0))
         early = int(np.sum(arrival < event_host - clock.offset_uncertainty_s - 1e-6))
         if early:
@@ -95,6 +97,8 @@ def check_episode(store: RawStore, uuid: str, qa: QAConfig, findings: Findings) 
         elif drops:
             findings.flag(uuid, Verdict.QUARANTINE, "sequence_gap", f"{spec.name}: {drops} samples missing")
         row[f"{spec.name} reorder"] = reorder
+        if duplicates:
+            row[f"{spec.name} duplicates"] = duplicates
         if spec.name == "action.sent":
             n_sent = len(seq)
     problems = authority_problems(record, n_sent)

@@ -1,4 +1,7 @@
 # The simulated cell: who demonstrates what, how often, and with which defects.
+defaults:
+  - camera_regime: healthy
+
 seed: 7
 session_id: session_001
 scene_id: cell_a
@@ -10,12 +13,6 @@ initial_state_bin: centre
 episodes_per_cell: 2          # per operator x object instance
 rates_hz: {device: 100, control: 50, joint_state: 100, gripper: 10, force: 100, camera: 20}
 image: {width: 96, height: 96}
-camera_regime:
-  name: healthy
-  drop_probability: 0.026     # seed 001: 2.57% on a healthy link
-  transport_ms: 30.0
-  transport_jitter_ms: 3.0
-  exposure_ms: 8.0
 clocks:                       # true offsets/drift of each domain vs the host; the recorder estimates them
   device: {offset_s: 0.0125, drift_ppm: 30.0, probe_sigma_s: 0.0004}
   controller: {offset_s: -0.0031, drift_ppm: 5.0, probe_sigma_s: 0.0001}

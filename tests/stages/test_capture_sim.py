@@ -1,8 +1,16 @@
 import json
+import shutil
 
 import numpy as np
+import pytest
+import yaml
 
-from demogate.io import column_array, read_model, read_table
+from demogate.errors import InputError
+from demogate.io import column_array, read_model, read_table, sha256_file
+from demogate.recorder import CameraRegime, camera_keep_mask
+from demogate.stage import load_params
+from stages.capture_sim import CaptureParams
+from tests.helpers import ROOT, copy_project, run_stage
 from demogate.video import probe_video
 from schemas.raw import EpisodeRecord, SessionRecord
 from schemas.streams import expected_streams
@@ -51,3 +59,55 @@ def test_ground_truth_is_kept_apart(tiny_project):
     assert truths and not list((tiny_project / "data/capture").rglob("*truth*"))
     truth = json.loads(truths[0].read_text())
     assert {"clocks", "outcome"} <= set(truth)
+
+
+REGIMES = {"healthy": (0.026, 0.25), "congested": (0.27, 0.95)}
+
+
+@pytest.mark.parametrize("name", sorted(REGIMES))
+def test_camera_regimes_reproduce_the_measured_link_statistics(name):
+    """Seed 001: ~2.6% drops with ~100 ms gaps when healthy; ~27% with gaps up to ~900 ms when congested."""
+    regime = CameraRegime(**yaml.safe_load((ROOT / f"conf/capture/camera_regime/{name}.yaml").read_text()))
+    keep = camera_keep_mask(np.random.default_rng(0), 20000, regime)
+    fraction, max_gap = 1 - keep.mean(), np.diff(np.flatnonzero(keep)).max() * 0.05
+    target, gap_limit = REGIMES[name]
+    assert abs(fraction - target) < 0.2 * target
+    assert max_gap <= gap_limit
+    if name == "congested":
+        assert max_gap >= 0.5
+
+
+@pytest.mark.parametrize("edit,key", [
+    (lambda p: p["capture"]["rates_hz"].update(camera=1000.0), "capture.rates_hz.camera"),
+    (lambda p: p["task"].update(hole_clearance_mm=-1.0), "task.hole_clearance_mm"),
+    (lambda p: p["robot"].update(name="kuka"), "robot.name"),
+    (lambda p: p["capture"]["camera_regime"].update(drop_probability=1.5), "capture.camera_regime.drop_probability"),
+    (lambda p: p["capture"].update(object_instances=["peg_missing"]), "capture.object_instances"),
+])
+def test_impossible_configs_are_refused_naming_the_key(tmp_path, edit, key):
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    edit(params)
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(params))
+    with pytest.raises(InputError) as err:
+        load_params(CaptureParams, path)
+    assert key in str(err.value)
+
+
+def test_coverage_table_lists_cells_and_empty_cells(tiny_project):
+    coverage = json.loads((tiny_project / "data/capture/coverage.json").read_text())
+    assert sum(c["episodes"] for c in coverage["cells"].values()) == len(list((tiny_project / "data/capture/episodes").iterdir()))
+    assert coverage["axes"][0] == "operator" and isinstance(coverage["empty_cells"], list)
+
+
+@pytest.mark.slow
+def test_same_config_and_seed_give_byte_identical_raw_records(tiny_project, tmp_path):
+    again = copy_project(tmp_path / "again")
+    shutil.copy2(tiny_project / "params.yaml", again / "params.yaml")
+    run_stage(again, "capture_sim")
+
+    def digests(root):
+        return {str(p.relative_to(root)): sha256_file(p) for p in sorted(root.rglob("*")) if p.is_file()}
+
+    first, second = digests(tiny_project / "data/capture"), digests(again / "data/capture")
+    assert first == second and len(first) > 20
