@@ -6,6 +6,8 @@ that handle raw camera recordings and QA previews, and the tests that need real 
 
 from __future__ import annotations
 
+import contextlib
+
 from fractions import Fraction
 from pathlib import Path
 
@@ -107,6 +109,20 @@ def _container_format(path: Path) -> str | None:
     )
 
 
+@contextlib.contextmanager
+def _first_video_stream(path: Path, what: str):
+    """Open ``path`` and yield (container, first video stream); FFmpeg errors name the file."""
+    if not path.is_file():
+        raise VideoError(path, "no such video file")
+    try:
+        with av.open(str(path)) as container:
+            if not container.streams.video:
+                raise VideoError(path, "no video stream")
+            yield container, container.streams.video[0]
+    except av.FFmpegError as exc:
+        raise VideoError(path, f"{what} video: {exc}") from exc
+
+
 def decode_video(path: str | Path) -> np.ndarray:
     """Decode every frame of the first video stream as uint8 RGB ``(F, H, W, 3)``.
 
@@ -114,19 +130,9 @@ def decode_video(path: str | Path) -> np.ndarray:
     it holds fewer frames than its container header announces (a truncated file).
     """
     path = Path(path)
-    if not path.is_file():
-        raise VideoError(path, "no such video file")
-    frames: list[np.ndarray] = []
-    try:
-        with av.open(str(path)) as container:
-            if not container.streams.video:
-                raise VideoError(path, "no video stream")
-            stream = container.streams.video[0]
-            announced = int(stream.frames or 0)
-            for frame in container.decode(stream):
-                frames.append(frame.to_ndarray(format="rgb24"))
-    except av.FFmpegError as exc:
-        raise VideoError(path, f"undecodable video: {exc}") from exc
+    with _first_video_stream(path, "undecodable") as (container, stream):
+        announced = int(stream.frames or 0)
+        frames = [frame.to_ndarray(format="rgb24") for frame in container.decode(stream)]
     if not frames:
         raise VideoError(path, "video decoded to zero frames")
     if announced and len(frames) < announced:
@@ -137,21 +143,13 @@ def decode_video(path: str | Path) -> np.ndarray:
 def probe_video(path: str | Path) -> tuple[int, int, int, float]:
     """Return ``(n_frames, width, height, fps)`` of the first video stream, reading every packet but decoding none."""
     path = Path(path)
-    if not path.is_file():
-        raise VideoError(path, "no such video file")
-    try:
-        with av.open(str(path)) as container:
-            if not container.streams.video:
-                raise VideoError(path, "no video stream")
-            stream = container.streams.video[0]
-            announced = int(stream.frames or 0)
-            # Counting packets reads the whole file without decoding pixels: a truncated file has fewer
-            # packets than its header announces (and Matroska/WebM headers announce none).
-            n_frames = sum(1 for p in container.demux(stream) if p.size > 0)
-            if announced and n_frames < announced:
-                raise VideoError(path, f"truncated video: {n_frames} of {announced} frames present")
-            rate = stream.average_rate or stream.guessed_rate or stream.base_rate
-            fps = float(rate) if rate else 0.0
-            return n_frames, int(stream.codec_context.width), int(stream.codec_context.height), fps
-    except av.FFmpegError as exc:
-        raise VideoError(path, f"unreadable video: {exc}") from exc
+    with _first_video_stream(path, "unreadable") as (container, stream):
+        announced = int(stream.frames or 0)
+        # Counting packets reads the whole file without decoding pixels: a truncated file has fewer
+        # packets than its header announces (and Matroska/WebM headers announce none).
+        n_frames = sum(1 for p in container.demux(stream) if p.size > 0)
+        if announced and n_frames < announced:
+            raise VideoError(path, f"truncated video: {n_frames} of {announced} frames present")
+        rate = stream.average_rate or stream.guessed_rate or stream.base_rate
+        fps = float(rate) if rate else 0.0
+        return n_frames, int(stream.codec_context.width), int(stream.codec_context.height), fps
