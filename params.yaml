@@ -135,6 +135,8 @@ capture:
       square_m: 0.03
     board_views: 24
     probe_views: 3
+  label_disagreement_rate: 0.0
+  scenarios: []
   workers: 2
 ingest:
   max_seq_gap_fraction: 0.5

@@ -17,19 +17,21 @@ import numpy as np
 from demogate.clocks import host_to_domain
 from demogate.io import write_model, write_table
 from demogate.video import encode_video
-from schemas.common import AuthorityState, RejectionCode, SafetyEventKind
+from schemas.common import SafetyEventKind
 from schemas.raw import (
     AuthorityTransition,
     CameraSpec,
     ClockDomain,
     EpisodeRecord,
+    EvaluatorOutcome,
     OperatorOutcome,
     ResetRecord,
     SafetyEvent,
 )
 from schemas.streams import CAMERAS, expected_streams
 
-RECORDER_VERSION = "demogate.recorder/1.0.0"
+RECORDER_VERSION = "demogate.recorder/1.1.0"
+EVALUATOR_VERSION = "demogate.insertion_evaluator/1.0.0"
 VIDEO_CODEC = "libx264"
 
 
@@ -123,21 +125,13 @@ def _stamp(t_true: np.ndarray, ctx: EpisodeContext, domain: str) -> np.ndarray:
     return stamped
 
 
-def _safety_events(sent, t0: float) -> list[SafetyEvent]:
-    """One constraint_rejection event per run of consecutive projected commands."""
-    events = []
-    codes = np.asarray(sent.rejection_code, dtype=object)
-    previous = RejectionCode.NONE.value
-    for seq, code in enumerate(codes):
-        if code != RejectionCode.NONE.value and code != previous:
-            events.append(SafetyEvent(kind=SafetyEventKind.CONSTRAINT_REJECTION, t_event=float(sent.t[seq] + t0),
-                                      sent_seq=seq, code=str(code), detail="proposal projected onto admissible set"))
-        previous = code
-    return events
+def record_episode(sim, ctx: EpisodeContext, out_dir: Path, encode=encode_video) -> dict:
+    """Write one raw episode directory from a SimEpisode; return its ground truth.
 
-
-def record_episode(sim, ctx: EpisodeContext, out_dir: Path) -> dict:
-    """Write one raw episode directory from a SimEpisode; return its ground truth."""
+    ``encode`` writes a video (``encode_video``'s signature); capture_sim passes one that runs each
+    encoding in a fresh process, because x264 output in a process depends on what that process
+    encoded or rendered before.
+    """
     rng = np.random.default_rng(ctx.seed)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = ctx.t_host_start
@@ -173,7 +167,6 @@ def record_episode(sim, ctx: EpisodeContext, out_dir: Path) -> dict:
         "joint_target": mapped.joint_target, "gripper_target": np.asarray(mapped.gripper_target, np.float64),
     })
     sent = sim.sent
-    control_period = 1.0 / ctx.rates_hz["control"]
     sent_cols = base(sent.t, "host", transport_ms=0.3)
     write_table(out_dir / "action.sent.parquet", {
         **sent_cols,
@@ -182,8 +175,9 @@ def record_episode(sim, ctx: EpisodeContext, out_dir: Path) -> dict:
         "projection_delta": sent.projection_delta,
         "rejection_code": np.asarray(sent.rejection_code, dtype=object),
         "controller_mode": np.full(len(sent.t), "joint_position", dtype=object),
-        "deadline": sent_cols["t_event"] + control_period,
-        "t_ack": _stamp(sent.t + 0.001, ctx, "controller"),
+        "deadline": np.asarray(sent.deadline, np.float64) + t0,
+        "t_ack": _stamp(np.asarray(sent.t_ack, np.float64), ctx, "controller"),  # NaN stays NaN: never acked
+        "owner": np.asarray(sent.owner, dtype=object),
     })
     js = sim.joint_state
     write_table(out_dir / "joint_state.parquet", {
@@ -222,7 +216,7 @@ def record_episode(sim, ctx: EpisodeContext, out_dir: Path) -> dict:
         cols["exposure_s"] = np.full(len(rows), regime.exposure_ms * 1e-3)
         write_table(out_dir / f"camera.{name}.parquet", cols)
         video = f"camera.{name}.mp4"
-        encode_video(out_dir / video, images[rows], fps=int(ctx.rates_hz["camera"]), codec=VIDEO_CODEC)
+        encode(out_dir / video, images[rows], fps=int(ctx.rates_hz["camera"]), codec=VIDEO_CODEC)
         h, w = images.shape[1:3]
         cameras.append(CameraSpec(name=name, video_file=video, stream=f"camera.{name}", width=int(w),
                                   height=int(h), codec=VIDEO_CODEC))
@@ -233,25 +227,36 @@ def record_episode(sim, ctx: EpisodeContext, out_dir: Path) -> dict:
 
     duration = float(max(js.t[-1], sent.t[-1]))
     outcome = sim.outcome
-    terminated_by = "success" if outcome.success else ("timeout" if outcome.failure == "timeout" else "failure")
     transitions = [
-        AuthorityTransition(from_state=None, to_state=AuthorityState.HUMAN_DEMO, requester=ctx.operator_id,
-                            approver="supervisor", reason="episode start after clock and config probe",
-                            t_event=t0, sent_seq=0),
-        AuthorityTransition(from_state=AuthorityState.HUMAN_DEMO, to_state=AuthorityState.EPISODE_TERMINATED,
-                            requester=ctx.operator_id, approver="supervisor", reason=terminated_by,
-                            t_event=t0 + duration, sent_seq=int(len(sent.t) - 1)),
+        AuthorityTransition(from_state=tr["from_state"], to_state=tr["to_state"], requester=tr["requester"],
+                            approver=tr["approver"], reason=tr["reason"], t_event=float(tr["t"]) + t0,
+                            sent_seq=int(tr["sent_seq"]))
+        for tr in sim.authority_transitions
     ]
+    safety_events = [
+        SafetyEvent(kind=ev["kind"], t_event=float(ev["t"]) + t0, sent_seq=ev["sent_seq"], code=str(ev["code"]),
+                    detail=str(ev["detail"]))
+        for ev in sim.safety_events
+    ]
+    stopped = any(ev.kind in (SafetyEventKind.PROTECTIVE_STOP, SafetyEventKind.ESTOP) for ev in safety_events)
+    if stopped:
+        terminated_by = "stop"
+    else:
+        terminated_by = "success" if outcome.success else ("timeout" if outcome.failure == "timeout" else "failure")
     record = EpisodeRecord(
         episode_uuid=ctx.episode_uuid, session_id=ctx.session_id, block_id=ctx.block_id,
         index_in_block=ctx.index_in_block, operator_id=ctx.operator_id, object_instance=ctx.object_instance,
         scene_id=ctx.scene_id, robot=str(sim.meta["robot"]), dof=len(joint_names), joint_names=joint_names,
         task_card_version=ctx.task_card_version, t_start=t0, t_end=t0 + duration,
         clock_domains=clocks_rec, streams=streams, cameras=cameras, authority_transitions=transitions,
-        safety_events=_safety_events(sent, t0),
-        outcome=OperatorOutcome(operator_success=bool(outcome.success),
+        safety_events=safety_events,
+        outcome=OperatorOutcome(operator_success=bool(sim.operator_success),
                                 failure=outcome.failure if outcome.failure else None,
                                 termination=terminated_by),
+        evaluation=EvaluatorOutcome(evaluator_version=EVALUATOR_VERSION, task_card_version=ctx.task_card_version,
+                                    success=bool(outcome.success), peg_depth_m=float(outcome.peg_depth_m),
+                                    lateral_error_m=float(outcome.lateral_error_m), tilt_deg=float(outcome.tilt_deg),
+                                    failure=outcome.failure or None),
         reset=ResetRecord(reset_policy_version="manual_reset@1", reset_actor="human",
                           initial_state_bin=ctx.initial_state_bin,
                           reset_duration_s=float(rng.uniform(4.0, 12.0)), manual_adjustment=True,
@@ -264,6 +269,8 @@ def record_episode(sim, ctx: EpisodeContext, out_dir: Path) -> dict:
         "clocks": {name: vars(truth) for name, truth in clocks_truth.items()},
         "cameras": camera_truth,
         "outcome": {k: (v if not isinstance(v, np.generic) else v.item()) for k, v in vars(outcome).items()},
+        "operator_success": bool(sim.operator_success),
+        "policy_actions_after_request": sim.policy_actions_after_request,
         "phases": [(float(t), str(p)) for t, p in sim.phases],
         "model_sha256": str(sim.meta.get("model_sha256", "")),
     }

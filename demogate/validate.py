@@ -28,9 +28,12 @@ def _check_column(file: Path, table: pa.Table, name: str, spec) -> np.ndarray:
     kind = values.dtype.kind if values.dtype != object else "O"
     if kind != ARROW_KIND[spec.dtype] and not (spec.dtype == "int64" and kind == "u"):
         raise InputError(file, f"dtype {values.dtype}, contract says {spec.dtype}", field=name)
-    if spec.dtype == "float64" and not np.all(np.isfinite(values)):
-        bad = int(np.argwhere(~np.isfinite(values.reshape(len(values), -1)))[0][0])
-        raise InputError(file, f"non-finite value at row {bad}", field=name)
+    if spec.dtype == "float64":
+        flat = values.reshape(len(values), -1)
+        bad = np.isinf(flat) if spec.nan_means else ~np.isfinite(flat)
+        if bad.any():
+            raise InputError(file, f"non-finite value at row {int(np.argwhere(bad)[0][0])}", field=name)
+        values = values[np.all(np.isfinite(flat), axis=1)] if spec.nan_means else values
     if spec.range is not None and values.size and spec.dtype in ("float64", "int64"):
         lo, hi = spec.range
         if values.min() < lo or values.max() > hi:

@@ -37,6 +37,7 @@ class ColumnSpec(StrictModel):
     range: tuple[float, float] | None = None
     enum: list[str] | None = None
     names: list[str] | None = None
+    nan_means: str | None = Field(default=None, description="what a NaN stands for; None: NaN is a defect")
 
 
 class StreamSpec(StrictModel):
@@ -105,6 +106,18 @@ class OperatorOutcome(StrictModel):
     termination: Literal["success", "failure", "timeout", "stop"]
 
 
+class EvaluatorOutcome(StrictModel):
+    """Physical success computed by the task evaluator from the cell's state, against the task card."""
+
+    evaluator_version: str
+    task_card_version: str
+    success: bool
+    peg_depth_m: float
+    lateral_error_m: float
+    tilt_deg: float
+    failure: TaskFailure | None = None
+
+
 class EpisodeRecord(StrictModel):
     schema_version: Literal["demogate.raw_episode/1"] = RAW_EPISODE_SCHEMA
     episode_uuid: str
@@ -126,6 +139,7 @@ class EpisodeRecord(StrictModel):
     authority_transitions: list[AuthorityTransition]
     safety_events: list[SafetyEvent]
     outcome: OperatorOutcome
+    evaluation: EvaluatorOutcome | None = Field(description="None where no evaluator ran (imported data)")
     reset: ResetRecord
     mapper_version: str
     recorder_version: str

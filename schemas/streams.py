@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 
+from schemas.authority import OWNERS
 from schemas.common import RejectionCode
 from schemas.raw import ColumnSpec, StreamSpec
 
@@ -61,7 +62,9 @@ def expected_streams(joint_names: list[str], rates: dict[str, float]) -> list[St
                 "rejection_code": ColumnSpec(dtype="string", width=1, unit="enum", enum=rejection_codes),
                 "controller_mode": ColumnSpec(dtype="string", width=1, unit="enum", enum=["joint_position"]),
                 "deadline": ColumnSpec(dtype="float64", width=1, unit="s", frame="host"),
-                "t_ack": ColumnSpec(dtype="float64", width=1, unit="s", frame="controller"),
+                "t_ack": ColumnSpec(dtype="float64", width=1, unit="s", frame="controller",
+                                    nan_means="never acknowledged by the controller"),
+                "owner": ColumnSpec(dtype="string", width=1, unit="enum", enum=list(OWNERS)),
             },
         ),
         StreamSpec(

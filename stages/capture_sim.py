@@ -10,10 +10,11 @@ outcome) goes to a separate directory that no pipeline stage reads.
 
 from __future__ import annotations
 
-import os
+import multiprocessing as mp
 import uuid as uuidlib
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -21,6 +22,7 @@ from pydantic import Field, model_validator
 
 from demogate.io import write_json, write_model
 from demogate.recorder import RECORDER_VERSION, CameraRegime, ClockTruth, EpisodeContext, record_episode
+from demogate.video import encode_video
 from demogate.stage import atomic_outputs, load_params, progress, run_stage
 from schemas.common import StrictModel
 from schemas.config import RobotConfig, TaskCard
@@ -85,6 +87,31 @@ class CalibrationCaptureConfig(StrictModel):
     probe_views: int = Field(ge=1)
 
 
+class InterventionConfig(StrictModel):
+    """A scripted human-in-the-loop episode (seed 000 4.3): a drifting policy, handoff, recovery, correction."""
+
+    t_request_s: float = Field(6.4, gt=0)
+    requester: Literal["supervisor", "operator"] = "supervisor"
+    handoff_latency_s: float = Field(0.06, ge=0)
+    recovery_s: float = Field(1.0, gt=0)
+    t_return_s: float | None = 13.3
+    return_latency_s: float = Field(0.1, ge=0)
+    policy_noise_mm: float = Field(0.5, ge=0)
+    policy_drift_mm_s: tuple[float, float, float] = (0.0, 12.0, 0.0)
+    policy_drift_start_s: float = Field(5.0, ge=0)
+
+
+class ScenarioConfig(StrictModel):
+    """Scripted events of one episode, addressed by its position in the session plan (0-based)."""
+
+    episode: int = Field(ge=0)
+    intervention: InterventionConfig | None = None
+    controller_stall: tuple[float, float] | None = Field(None, description="(t_start, duration) s")
+    protective_stop_force_n: float | None = Field(None, gt=0)
+    protective_stop_at_s: float | None = Field(None, gt=0)
+    estop_at_s: float | None = Field(None, gt=0)
+
+
 class CaptureConfig(StrictModel):
     seed: int
     session_id: str
@@ -99,6 +126,8 @@ class CaptureConfig(StrictModel):
     clocks: dict[str, ClockConfig]
     transport_ms: dict[str, float]
     calibration: CalibrationCaptureConfig
+    label_disagreement_rate: float = Field(ge=0, le=1)
+    scenarios: list[ScenarioConfig]
     workers: int = Field(ge=1)
 
 
@@ -127,6 +156,10 @@ class CaptureParams(StrictModel):
         bad_bins = [k for k, v in self.task.initial_state_bins.items() if not 0 <= v < len(INITIAL_STATE_BINS)]
         if bad_bins:
             raise ValueError(f"task.initial_state_bins: {bad_bins} outside the simulator's {len(INITIAL_STATE_BINS)} bins")
+        n_episodes = len(cap.operators) * len(cap.object_instances) * cap.episodes_per_cell
+        beyond = [sc.episode for sc in cap.scenarios if sc.episode >= n_episodes]
+        if beyond:
+            raise ValueError(f"capture.scenarios: episode(s) {beyond} beyond the plan's {n_episodes} episodes")
         missing_clocks = {"device", "controller", "gripper", "ft_sensor", "camera_wrist", "camera_scene"} - set(cap.clocks)
         if missing_clocks:
             raise ValueError(f"capture.clocks: missing {sorted(missing_clocks)}")
@@ -143,6 +176,7 @@ def plan_episodes(params: CaptureParams) -> list[dict]:
             for rep in range(cap.episodes_per_cell):
                 uuid = str(uuidlib.uuid5(UUID_NAMESPACE, f"{cap.session_id}/{operator_id}/{obj}/{rep}"))
                 plan.append({"uuid": uuid, "block_id": f"block_{b:02d}_{operator_id}", "index": index,
+                             "position": len(plan),
                              "operator_id": operator_id, "object": obj,
                              "seed": cap.seed * 1000 + len(plan)})
                 index += 1
@@ -173,18 +207,31 @@ def sim_spec(params: CaptureParams, item: dict):
         safety=SafetyLimits(workspace_min_m=tuple(robot.safety.workspace_min_m),
                             workspace_max_m=tuple(robot.safety.workspace_max_m),
                             velocity_scale=robot.safety.velocity_scale, force_limit_n=robot.safety.force_limit_n),
+        label_disagreement_rate=cap.label_disagreement_rate,
+        **scenario_fields(cap, item["position"]),
         tolerances=InsertionTolerances(min_depth_m=task.success.min_depth_mm * 1e-3,
                                        max_lateral_m=task.success.max_lateral_mm * 1e-3,
                                        max_tilt_deg=task.success.max_tilt_deg),
     )
 
 
-def simulate_and_record(params: CaptureParams, item: dict, t_host_start: float, out_dir: Path) -> dict:
-    from demogate.sim.episode import simulate_episode
+def scenario_fields(cap: CaptureConfig, position: int) -> dict:
+    """EpisodeSimSpec fields of the scripted events planned for this episode (none by default)."""
+    from demogate.sim.supervisor import InterventionSpec
 
+    fields: dict = {}
+    for scenario in (sc for sc in cap.scenarios if sc.episode == position):
+        if scenario.intervention is not None:
+            fields["intervention"] = InterventionSpec(**scenario.intervention.model_dump())
+        for key in ("controller_stall", "protective_stop_force_n", "protective_stop_at_s", "estop_at_s"):
+            if getattr(scenario, key) is not None:
+                fields[key] = getattr(scenario, key)
+    return fields
+
+
+def episode_context(params: CaptureParams, item: dict, t_host_start: float) -> EpisodeContext:
     cap = params.capture
-    sim = simulate_episode(sim_spec(params, item))
-    ctx = EpisodeContext(
+    return EpisodeContext(
         episode_uuid=item["uuid"], session_id=cap.session_id, block_id=item["block_id"],
         index_in_block=item["index"], operator_id=item["operator_id"], object_instance=item["object"],
         scene_id=cap.scene_id, task_card_version=params.task.card_version, initial_state_bin=cap.initial_state_bin,
@@ -193,37 +240,60 @@ def simulate_and_record(params: CaptureParams, item: dict, t_host_start: float, 
         transport_ms=cap.transport_ms, camera_regime=CameraRegime(**cap.camera_regime.model_dump()),
         seed=item["seed"] + 1,
     )
-    truth = record_episode(sim, ctx, out_dir / "episodes" / item["uuid"])
+
+
+def record(params: CaptureParams, item: dict, t_host_start: float, sim, out_dir: Path, encode=encode_video) -> dict:
+    truth = record_episode(sim, episode_context(params, item, t_host_start), out_dir / "episodes" / item["uuid"],
+                           encode)
     truth["duration_s"] = float(sim.joint_state.t[-1])
     return truth
 
 
-def _worker(args):
-    params_json, item, t_start, out_dir = args
-    return simulate_and_record(CaptureParams.model_validate_json(params_json), item, t_start, Path(out_dir))
+def simulate_and_record(params: CaptureParams, item: dict, t_host_start: float, out_dir: Path) -> dict:
+    """Both halves in this process: fine for inspection, but see capture_session for byte-identical videos."""
+    from demogate.sim.episode import simulate_episode
+
+    return record(params, item, t_host_start, simulate_episode(sim_spec(params, item)), out_dir)
 
 
-def render_captures(params: CaptureParams, block_id: str, t_host: float, out_dir: Path, seed: int):
+def _simulate_job(args):
+    from demogate.sim.episode import simulate_episode
+
+    params_json, item = args
+    return simulate_episode(sim_spec(CaptureParams.model_validate_json(params_json), item))
+
+
+def _board_job(args):
     from demogate.sim.board import BoardSpec, render_board_views
 
+    params_json, seed = args
+    params = CaptureParams.model_validate_json(params_json)
     cap = params.capture
     board = BoardSpec(inner_corners=tuple(cap.calibration.board.inner_corners), square_m=cap.calibration.board.square_m)
-    captures = []
+    views = {}
     for k, (purpose, n_views) in enumerate((("calibration", cap.calibration.board_views),
                                             ("probe_open", cap.calibration.probe_views),
                                             ("probe_close", cap.calibration.probe_views))):
+        views[purpose] = [image for image, _pose in render_board_views(
+            params.robot.name, cap.scene_id, n_views, (cap.image.height, cap.image.width), seed=seed * 10 + k,
+            board=board)]
+    return views, camera_truth(params)
+
+
+def write_captures(params: CaptureParams, block_id: str, t_host: float, views: dict, out_dir: Path):
+    cap = params.capture
+    captures = []
+    for purpose, images in views.items():
         capture_id = f"{block_id}_{purpose}"
-        views = render_board_views(params.robot.name, cap.scene_id, n_views, (cap.image.height, cap.image.width),
-                                   seed=seed * 10 + k, board=board)
-        images = []
-        for i, (image, _pose) in enumerate(views):
+        paths = []
+        for i, image in enumerate(images):
             rel = f"calibration/{capture_id}/view_{i:02d}.png"
             (out_dir / rel).parent.mkdir(parents=True, exist_ok=True)
             cv2.imwrite(str(out_dir / rel), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
-            images.append(rel)
-        captures.append(CalibrationCapture(capture_id=capture_id, purpose=purpose, camera="scene", images=images,
-                                           board_inner_corners=board.inner_corners, board_square_m=board.square_m,
-                                           t_host=t_host))
+            paths.append(rel)
+        captures.append(CalibrationCapture(capture_id=capture_id, purpose=purpose, camera="scene", images=paths,
+                                           board_inner_corners=tuple(cap.calibration.board.inner_corners),
+                                           board_square_m=cap.calibration.board.square_m, t_host=t_host))
     return captures
 
 
@@ -261,31 +331,35 @@ def capture_session(params: CaptureParams, out_dir: Path, truth_dir: Path) -> di
     # Episodes are laid on one session timeline (clock drift accumulates across it); 30 s per slot
     # covers the longest episode plus its reset.
     starts = [100.0 + 30.0 * i for i in range(len(plan))]
-    jobs = [(params.model_dump_json(), item, t, str(out_dir)) for item, t in zip(plan, starts)]
-    truths = []
-    workers = min(cap.workers, len(jobs), os.cpu_count() or 1)
-    if workers > 1:
-        import multiprocessing as mp
+    params_json = params.model_dump_json()
+    block_ids = list(dict.fromkeys(item["block_id"] for item in plan))
+    truths, blocks = [], []
+    # Raw records must be byte-identical for the same config and seed. x264 output was seen to
+    # depend on what its process had rendered or encoded before, so every video is encoded in a
+    # fresh process of its own; rendering runs in fresh worker processes too.
+    fresh = dict(mp_context=mp.get_context("spawn"), max_tasks_per_child=1)
+    with ProcessPoolExecutor(min(cap.workers, len(plan)), **fresh) as pool, \
+            ProcessPoolExecutor(1, **fresh) as encoder:
 
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-            for i, truth in enumerate(pool.map(_worker, jobs)):
-                truths.append(truth)
-                progress("capture_sim", i + 1, len(jobs), truth["episode_uuid"])
-    else:
-        for i, job in enumerate(jobs):
-            truths.append(_worker(job))
-            progress("capture_sim", i + 1, len(jobs), truths[-1]["episode_uuid"])
-    blocks = []
-    for b, block_id in enumerate(dict.fromkeys(item["block_id"] for item in plan)):
+        def encode(path, frames, **kwargs):
+            encoder.submit(encode_video, path, frames, **kwargs).result()
+
+        for i, (item, t_start, sim) in enumerate(zip(plan, starts, pool.map(
+                _simulate_job, [(params_json, item) for item in plan]))):
+            truths.append(record(params, item, t_start, sim, out_dir, encode))
+            progress("capture_sim", i + 1, len(plan), item["uuid"])
+    with ProcessPoolExecutor(min(cap.workers, len(block_ids)), **fresh) as pool:
+        boards = list(pool.map(_board_job, [(params_json, cap.seed + b) for b in range(len(block_ids))]))
+    for block_id, (views, cameras) in zip(block_ids, boards):
         items = [(item, t) for item, t in zip(plan, starts) if item["block_id"] == block_id]
-        captures = render_captures(params, block_id, items[0][1] - 10.0, out_dir, seed=cap.seed + b)
+        captures = write_captures(params, block_id, items[0][1] - 10.0, views, out_dir)
         blocks.append(CollectionBlock(block_id=block_id, episode_uuids=[i["uuid"] for i, _ in items],
                                       captures=captures))
     write_model(out_dir / "session.json", SessionRecord(
         session_id=cap.session_id, robot=params.robot.name, task_card_version=params.task.card_version,
         recorder_version=RECORDER_VERSION, blocks=blocks))
     truth_dir.mkdir(parents=True, exist_ok=True)
-    write_json(truth_dir / "session.json", {"cameras": camera_truth(params)})
+    write_json(truth_dir / "session.json", {"cameras": boards[0][1]})
     for truth in truths:
         write_json(truth_dir / f"{truth['episode_uuid']}.json", truth)
     coverage = coverage_table(plan, truths, cap)

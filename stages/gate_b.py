@@ -19,35 +19,13 @@ from demogate.io import column_array, read_table
 from demogate.qa_params import QAConfig
 from demogate.rawstore import RawStore
 from demogate.stage import atomic_outputs, load_params, run_stage
+from schemas.authority import LEGAL_TRANSITIONS
 from schemas.common import AuthorityState, StrictModel, Verdict
 from schemas.raw import EpisodeRecord
 
 STORE = Path("data/raw_store")
 REPORT = Path("reports/gates/gate_b.json")
 SUMMARY = Path("summaries/gate_b.json")
-
-# Allowed authority transitions (seed 000 section 4.1); None is the episode start.
-ALLOWED = {
-    None: {AuthorityState.HUMAN_DEMO, AuthorityState.POLICY_AUTONOMOUS},
-    AuthorityState.HUMAN_DEMO: {AuthorityState.EPISODE_TERMINATED, AuthorityState.SAFE_HOLD,
-                                AuthorityState.PROTECTIVE_STOP, AuthorityState.POLICY_AUTONOMOUS},
-    AuthorityState.POLICY_AUTONOMOUS: {AuthorityState.INTERVENTION_REQUESTED, AuthorityState.EPISODE_TERMINATED,
-                                       AuthorityState.SAFE_HOLD, AuthorityState.PROTECTIVE_STOP},
-    AuthorityState.INTERVENTION_REQUESTED: {AuthorityState.HUMAN_RECOVERY, AuthorityState.SAFE_HOLD,
-                                            AuthorityState.PROTECTIVE_STOP},
-    AuthorityState.HUMAN_RECOVERY: {AuthorityState.HUMAN_CORRECTION, AuthorityState.RETURN_PENDING,
-                                    AuthorityState.EPISODE_TERMINATED, AuthorityState.SAFE_HOLD,
-                                    AuthorityState.PROTECTIVE_STOP},
-    AuthorityState.HUMAN_CORRECTION: {AuthorityState.RETURN_PENDING, AuthorityState.EPISODE_TERMINATED,
-                                      AuthorityState.SAFE_HOLD, AuthorityState.PROTECTIVE_STOP},
-    AuthorityState.RETURN_PENDING: {AuthorityState.POLICY_AUTONOMOUS, AuthorityState.HUMAN_DEMO,
-                                    AuthorityState.EPISODE_TERMINATED},
-    AuthorityState.SAFE_HOLD: {AuthorityState.HUMAN_RECOVERY, AuthorityState.EPISODE_TERMINATED},
-    AuthorityState.PROTECTIVE_STOP: {AuthorityState.RESET_IN_PROGRESS, AuthorityState.EPISODE_TERMINATED},
-    AuthorityState.RESET_IN_PROGRESS: {AuthorityState.EPISODE_TERMINATED},
-    AuthorityState.EPISODE_TERMINATED: set(),
-}
-
 
 class GateBParams(StrictModel):
     qa: QAConfig
@@ -59,7 +37,7 @@ def authority_problems(record: EpisodeRecord, n_sent: int) -> list[str]:
     for i, tr in enumerate(record.authority_transitions):
         if tr.from_state != previous:
             problems.append(f"transition {i} starts from {tr.from_state}, previous state was {previous}")
-        if tr.to_state not in ALLOWED.get(tr.from_state, set()):
+        if tr.to_state not in LEGAL_TRANSITIONS.get(tr.from_state, frozenset()):
             problems.append(f"transition {i} {tr.from_state}->{tr.to_state} is not in the state machine")
         if tr.t_event < t_prev:
             problems.append(f"transition {i} goes back in time")

@@ -4,6 +4,8 @@ Per episode: no gap between consecutive sent commands longer than the command
 limit; measured joint state covers the whole commanded span without a long gap;
 every safety event points at a sent command that exists; and the block's closing
 drift probe stayed within threshold (a failing probe quarantines, never deletes).
+Promotion is refused (reject) for a stop hidden inside a success and for an
+evaluator that disagrees with the operator's own success label.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from demogate.qa_params import QAConfig
 from demogate.rawstore import RawStore
 from demogate.stage import atomic_outputs, load_params, run_stage
 from schemas.calibration import CalibrationRegistry
-from schemas.common import StrictModel, Verdict
+from schemas.common import AuthorityState, SafetyEventKind, StrictModel, Verdict
 
 STORE = Path("data/raw_store")
 REGISTRY = Path("data/calibration/registry.json")
@@ -58,6 +60,17 @@ def gate_c(store_root: Path, registry_file: Path, qa: QAConfig):
         if dangling:
             findings.flag(uuid, Verdict.REJECT, "safety_event_unlinked",
                           f"{len(dangling)} safety events name sent commands that do not exist")
+        stop_kinds = {SafetyEventKind.PROTECTIVE_STOP, SafetyEventKind.ESTOP}
+        stop_states = {AuthorityState.PROTECTIVE_STOP, AuthorityState.SAFE_HOLD}
+        stopped = any(e.kind in stop_kinds for e in record.safety_events) or any(
+            tr.to_state in stop_states for tr in record.authority_transitions)
+        if stopped and record.outcome.termination == "success":
+            findings.flag(uuid, Verdict.REJECT, "stop_hidden_in_success",
+                          "the episode is terminated as a success but contains a protective stop or E-stop")
+        if record.evaluation is not None and record.evaluation.success != record.outcome.operator_success:
+            findings.flag(uuid, Verdict.REJECT, "evaluator_operator_disagree",
+                          f"evaluator says success={record.evaluation.success}, "
+                          f"operator says {record.outcome.operator_success}")
         if uuid in registry.quarantined_episodes:
             findings.flag(uuid, Verdict.QUARANTINE, "closing_probe_failed",
                           "the block's closing drift probe exceeded its threshold")

@@ -25,4 +25,6 @@ calibration:
   board: {inner_corners: [6, 4], square_m: 0.03}
   board_views: 24
   probe_views: 3
+label_disagreement_rate: 0.0   # share of episodes whose operator label contradicts the evaluator
+scenarios: []                 # scripted events by plan position; see conf/experiment/incidents.yaml
 workers: 2

@@ -480,7 +480,12 @@ def simulate_episode(
     div_js = _divider(spec.joint_state_hz, dt, "joint_state_hz")
     div_gr = _divider(spec.gripper_hz, dt, "gripper_hz")
     div_f = _divider(spec.force_hz, dt, "force_hz")
-    div_cam = _divider(spec.camera_fps, dt, "camera_fps")
+    # Cameras are not phase-locked to the physics clock: a frame is rendered at the first physics
+    # step at or after its nominal time, so any rate up to the physics rate works (30 fps on 500 Hz).
+    cam_period = 1.0 / spec.camera_fps
+    if cam_period < dt - 1e-12:
+        raise ValueError(f"camera_fps = {spec.camera_fps} Hz is above the physics rate {1 / dt:.0f} Hz")
+    next_cam = 0.0
     for cam in spec.cameras:
         if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, cam) < 0:
             raise ValueError(f"camera {cam!r} not in model; has {CAMERA_NAMES}")
@@ -617,11 +622,12 @@ def simulate_episode(
         if i % div_gr == 0:
             rec["gr"].add(t=t, w=cell.gripper_width(d))
 
-        if renderer is not None and i % div_cam == 0:
+        if renderer is not None and t >= next_cam - 1e-9:
             for cam in spec.cameras:
                 renderer.update_scene(d, camera=cam, scene_option=ropt)
                 cam_img[cam].append(renderer.render().copy())
                 cam_t[cam].append(t)
+            next_cam += cam_period
 
         controller.apply(d)
         mujoco.mj_step2(m, d)

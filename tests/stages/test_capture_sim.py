@@ -111,3 +111,35 @@ def test_same_config_and_seed_give_byte_identical_raw_records(tiny_project, tmp_
 
     first, second = digests(tiny_project / "data/capture"), digests(again / "data/capture")
     assert first == second and len(first) > 20
+
+
+@pytest.mark.parametrize("scenario,expected_states,event", [
+    ({"intervention": {}}, ["POLICY_AUTONOMOUS", "INTERVENTION_REQUESTED", "HUMAN_RECOVERY", "HUMAN_CORRECTION",
+                            "RETURN_PENDING"], None),
+    ({"controller_stall": [1.0, 0.2]}, ["HUMAN_DEMO", "EPISODE_TERMINATED"], "watchdog"),
+    ({"protective_stop_at_s": 13.5}, ["HUMAN_DEMO", "PROTECTIVE_STOP"], "protective_stop"),
+])
+def test_scripted_incidents_are_recorded_and_validate(tmp_path, scenario, expected_states, event):
+    from demogate.validate import validate_episode
+    from stages.capture_sim import plan_episodes, simulate_and_record
+
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    params["capture"]["scenarios"] = [{"episode": 0, **scenario}]
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(params))
+    cfg = load_params(CaptureParams, path)
+    item = plan_episodes(cfg)[0]
+    truth = simulate_and_record(cfg, item, 100.0, tmp_path / "capture")
+    record, _samples, _frames = validate_episode(tmp_path / "capture/episodes" / item["uuid"])
+    states = [t.to_state.value for t in record.authority_transitions]
+    assert states[: len(expected_states)] == expected_states
+    assert states[-1] == "EPISODE_TERMINATED"
+    if event:
+        assert event in {e.kind.value for e in record.safety_events}
+    if "intervention" in scenario:
+        assert truth["policy_actions_after_request"] > 0
+        owners = set(column_array(read_table(tmp_path / "capture/episodes" / item["uuid"] / "action.sent.parquet"),
+                                  "owner").tolist())
+        assert owners >= {"human", "policy"}
+    if "protective_stop_at_s" in scenario:  # after the release: a stop inside a successful episode
+        assert record.outcome.termination == "stop" and record.evaluation.success

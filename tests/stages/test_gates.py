@@ -100,3 +100,27 @@ def test_gate_d_finds_a_single_frame_teleport(project_copy):
     codes = {r.code for r in report.verdict_of(episode["episode_uuid"]).reasons}
     assert "teleport" in codes and "impossible_velocity" in codes
     assert report.verdict_of(episode["episode_uuid"]).verdict == Verdict.QUARANTINE
+
+
+def test_gate_c_rejects_a_stop_hidden_inside_a_success(project_copy):
+    def hide_stop(record):
+        record["safety_events"].append({"kind": "protective_stop", "t_event": record["t_end"] - 1.0,
+                                        "sent_seq": 3, "code": "force_limit", "detail": "injected"})
+        record["outcome"]["termination"] = "success"
+
+    victim = _edit_stored_record(project_copy, hide_stop)
+    run_stage(project_copy, "gate_c")
+    verdict = _report(project_copy, "c").verdict_of(victim)
+    assert verdict.verdict == Verdict.REJECT
+    assert "stop_hidden_in_success" in {r.code for r in verdict.reasons}
+
+
+def test_gate_c_rejects_evaluator_operator_disagreement(project_copy):
+    def disagree(record):
+        record["outcome"]["operator_success"] = not record["evaluation"]["success"]
+
+    victim = _edit_stored_record(project_copy, disagree)
+    run_stage(project_copy, "gate_c")
+    report = _report(project_copy, "c")
+    assert {r.code for r in report.verdict_of(victim).reasons} == {"evaluator_operator_disagree"}
+    assert all(v.verdict == Verdict.PASS for v in report.episodes if v.episode_uuid != victim)
