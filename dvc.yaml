@@ -39,8 +39,8 @@ stages:
     metrics: [{summaries/gate_b.json: {cache: false}}]
   gate_c:
     cmd: python -m stages.gate_c
-    deps: [stages/gate_c.py, demogate/gatekit.py, schemas, data/raw_store, data/calibration]
-    params: [qa]
+    deps: [stages/gate_c.py, demogate/gatekit.py, demogate/sim, schemas, data/raw_store, data/calibration]
+    params: [robot, qa]
     outs: [{reports/gates/gate_c.json: {cache: false}}]
     metrics: [{summaries/gate_c.json: {cache: false}}]
   gate_d:

@@ -70,7 +70,8 @@ capture:
     duplicate_probability: 0.0
   seed: 7
   session_id: session_001
-  scene_id: cell_a
+  scene_ids:
+  - cell_a
   operators:
     op_alice:
       speed_scale: 1.0
@@ -85,7 +86,8 @@ capture:
   object_instances:
   - peg_square_20
   - peg_round_18
-  initial_state_bin: centre
+  initial_state_bins:
+  - centre
   episodes_per_cell: 2
   rates_hz:
     device: 100
@@ -135,8 +137,20 @@ capture:
       square_m: 0.03
     board_views: 24
     probe_views: 3
+  bounded_first_block:
+    enabled: true
+    workspace_min_m:
+    - 0.3
+    - -0.3
+    - 0.02
+    workspace_max_m:
+    - 0.7
+    - 0.3
+    - 0.45
+    velocity_scale: 0.5
   label_disagreement_rate: 0.0
   scenarios: []
+  faults: []
   workers: 2
 ingest:
   max_seq_gap_fraction: 0.5

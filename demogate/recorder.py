@@ -15,9 +15,17 @@ from pathlib import Path
 import numpy as np
 
 from demogate.clocks import host_to_domain
+from demogate.faults import (
+    apply_stream_faults,
+    dropped_streams,
+    missing_modality_records,
+    truncate_video,
+    video_truncations,
+)
 from demogate.io import write_model, write_table
 from demogate.video import encode_video
 from schemas.common import SafetyEventKind
+from schemas.faults import FaultSpec
 from schemas.raw import (
     AuthorityTransition,
     CameraSpec,
@@ -27,6 +35,7 @@ from schemas.raw import (
     OperatorOutcome,
     ResetRecord,
     SafetyEvent,
+    SafetyLimitsRecord,
 )
 from schemas.streams import CAMERAS, expected_streams
 
@@ -97,6 +106,8 @@ class EpisodeContext:
     transport_ms: dict[str, float]
     camera_regime: CameraRegime
     seed: int
+    safety_limits: SafetyLimitsRecord | None = None
+    faults: tuple[FaultSpec, ...] = ()  # this episode's injected defects only
 
 
 def _arrival(rng: np.random.Generator, t_host: np.ndarray, mean_ms: float, jitter_ms: float) -> np.ndarray:
@@ -152,8 +163,16 @@ def record_episode(sim, ctx: EpisodeContext, out_dir: Path, encode=encode_video)
             "clock_domain": np.full(n, domain, dtype=object),
         }
 
+    injections = missing_modality_records(ctx.faults, ctx.episode_uuid)
+
+    def write_stream(name: str, t_true: np.ndarray, columns: dict) -> None:
+        """Faults are applied to what the recorder writes, never to the simulation itself."""
+        columns, records = apply_stream_faults(name, columns, np.asarray(t_true), ctx.faults, ctx.episode_uuid)
+        injections.extend(records)
+        write_table(out_dir / f"{name}.parquet", columns)
+
     dev = sim.device
-    write_table(out_dir / "teleop.raw.parquet", {
+    write_stream("teleop.raw", dev.t, {
         **base(dev.t, "device", "device"),
         "axes": dev.axes, "buttons": np.asarray(dev.buttons, dtype=np.int64),
         "clutch": np.asarray(dev.clutch, dtype=bool), "mode": np.asarray(dev.mode, dtype=object),
@@ -161,14 +180,14 @@ def record_episode(sim, ctx: EpisodeContext, out_dir: Path, encode=encode_video)
     })
     mapped = sim.mapped
     raw_seq = np.searchsorted(dev.t, mapped.t, side="right") - 1
-    write_table(out_dir / "action.mapped.parquet", {
+    write_stream("action.mapped", mapped.t, {
         **base(mapped.t, "host", transport_ms=0.2),
         "raw_seq": raw_seq.astype(np.int64), "tcp_pos": mapped.tcp_pos, "tcp_quat": mapped.tcp_quat,
         "joint_target": mapped.joint_target, "gripper_target": np.asarray(mapped.gripper_target, np.float64),
     })
     sent = sim.sent
     sent_cols = base(sent.t, "host", transport_ms=0.3)
-    write_table(out_dir / "action.sent.parquet", {
+    write_stream("action.sent", sent.t, {
         **sent_cols,
         "mapped_seq": np.arange(len(sent.t), dtype=np.int64),
         "joint_target": sent.joint_target, "gripper_target": np.asarray(sent.gripper_target, np.float64),
@@ -180,20 +199,22 @@ def record_episode(sim, ctx: EpisodeContext, out_dir: Path, encode=encode_video)
         "owner": np.asarray(sent.owner, dtype=object),
     })
     js = sim.joint_state
-    write_table(out_dir / "joint_state.parquet", {
+    write_stream("joint_state", js.t, {
         **base(js.t, "controller", "joint_state"),
         "position": js.position, "velocity": js.velocity, "effort": js.effort,
     })
     gs = sim.gripper_state
-    write_table(out_dir / "gripper_state.parquet", {
+    write_stream("gripper_state", gs.t, {
         **base(gs.t, "gripper", "gripper"), "width": np.asarray(gs.width, np.float64),
     })
     fs = sim.force
-    write_table(out_dir / "force.parquet", {**base(fs.t, "ft_sensor", "force"), "wrench": fs.wrench})
+    write_stream("force", fs.t, {**base(fs.t, "ft_sensor", "force"), "wrench": fs.wrench})
 
     regime = ctx.camera_regime
     cameras = []
     camera_truth = {}
+    dropped = dropped_streams(ctx.faults)
+    truncations = video_truncations(ctx.faults)
     for name in CAMERAS:
         t_mid, images = sim.cameras[name]
         keep = camera_keep_mask(rng, len(t_mid), regime)
@@ -214,12 +235,17 @@ def record_episode(sim, ctx: EpisodeContext, out_dir: Path, encode=encode_video)
         cols["seq"] = rows.astype(np.int64)  # gaps in seq are the drops, repeats the duplicates
         cols["frame_index"] = np.arange(len(rows), dtype=np.int64)
         cols["exposure_s"] = np.full(len(rows), regime.exposure_ms * 1e-3)
-        write_table(out_dir / f"camera.{name}.parquet", cols)
         video = f"camera.{name}.mp4"
-        encode(out_dir / video, images[rows], fps=int(ctx.rates_hz["camera"]), codec=VIDEO_CODEC)
         h, w = images.shape[1:3]
+        # A missing modality stays declared in episode.json with its files absent: the gap must be
+        # visible to every reader, not hidden by a shorter stream list.
         cameras.append(CameraSpec(name=name, video_file=video, stream=f"camera.{name}", width=int(w),
                                   height=int(h), codec=VIDEO_CODEC))
+        if f"camera.{name}" not in dropped:
+            write_stream(f"camera.{name}", t_true, cols)
+            encode(out_dir / video, images[rows], fps=int(ctx.rates_hz["camera"]), codec=VIDEO_CODEC)
+            if f"camera.{name}" in truncations:
+                injections.append(truncate_video(out_dir / video, truncations[f"camera.{name}"], ctx.episode_uuid))
         gaps = np.diff(np.asarray(t_mid)[kept])
         camera_truth[name] = {"frames_rendered": int(len(t_mid)), "frames_dropped": int((~keep).sum()),
                               "drop_fraction": float((~keep).mean()), "max_gap_s": float(gaps.max(initial=0.0)),
@@ -261,6 +287,7 @@ def record_episode(sim, ctx: EpisodeContext, out_dir: Path, encode=encode_video)
                           initial_state_bin=ctx.initial_state_bin,
                           reset_duration_s=float(rng.uniform(4.0, 12.0)), manual_adjustment=True,
                           reason="operator replaces peg and homes the arm"),
+        safety_limits=ctx.safety_limits,
         mapper_version=str(sim.meta["mapper_version"]), recorder_version=RECORDER_VERSION,
     )
     write_model(out_dir / "episode.json", record)
@@ -273,4 +300,5 @@ def record_episode(sim, ctx: EpisodeContext, out_dir: Path, encode=encode_video)
         "policy_actions_after_request": sim.policy_actions_after_request,
         "phases": [(float(t), str(p)) for t, p in sim.phases],
         "model_sha256": str(sim.meta.get("model_sha256", "")),
+        "injections": [r.model_dump(mode="json") for r in injections],
     }

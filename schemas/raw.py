@@ -106,6 +106,16 @@ class OperatorOutcome(StrictModel):
     termination: Literal["success", "failure", "timeout", "stop"]
 
 
+class SafetyLimitsRecord(StrictModel):
+    """The safety envelope the projection enforced during the episode."""
+
+    workspace_min_m: tuple[float, float, float]
+    workspace_max_m: tuple[float, float, float]
+    velocity_scale: float
+    force_limit_n: float
+    bounded: bool = Field(description="reduced workspace and speed of a bounded-teleoperation block (Gate C)")
+
+
 class EvaluatorOutcome(StrictModel):
     """Physical success computed by the task evaluator from the cell's state, against the task card."""
 
@@ -141,6 +151,7 @@ class EpisodeRecord(StrictModel):
     outcome: OperatorOutcome
     evaluation: EvaluatorOutcome | None = Field(description="None where no evaluator ran (imported data)")
     reset: ResetRecord
+    safety_limits: SafetyLimitsRecord | None = Field(description="None where unknown (imported data)")
     mapper_version: str
     recorder_version: str
     provenance: Provenance = Provenance.NATIVE

@@ -10,6 +10,7 @@ outcome) goes to a separate directory that no pipeline stage reads.
 
 from __future__ import annotations
 
+import itertools
 import multiprocessing as mp
 import uuid as uuidlib
 from concurrent.futures import ProcessPoolExecutor
@@ -20,13 +21,15 @@ import cv2
 import numpy as np
 from pydantic import Field, model_validator
 
+from demogate.faults import faults_for_episode
 from demogate.io import write_json, write_model
 from demogate.recorder import RECORDER_VERSION, CameraRegime, ClockTruth, EpisodeContext, record_episode
 from demogate.video import encode_video
 from demogate.stage import atomic_outputs, load_params, progress, run_stage
 from schemas.common import StrictModel
 from schemas.config import RobotConfig, TaskCard
-from schemas.raw import CalibrationCapture, CollectionBlock, SessionRecord
+from schemas.faults import FaultSpec
+from schemas.raw import CalibrationCapture, CollectionBlock, SafetyLimitsRecord, SessionRecord
 
 OUT = Path("data/capture")
 TRUTH = Path("data/capture_truth")
@@ -112,13 +115,22 @@ class ScenarioConfig(StrictModel):
     estop_at_s: float | None = Field(None, gt=0)
 
 
+class BoundedBlockConfig(StrictModel):
+    """Gate C's bounded teleoperation: the session's first block runs under reduced limits."""
+
+    enabled: bool
+    workspace_min_m: tuple[float, float, float]
+    workspace_max_m: tuple[float, float, float]
+    velocity_scale: float = Field(gt=0, le=1)
+
+
 class CaptureConfig(StrictModel):
     seed: int
     session_id: str
-    scene_id: str
+    scene_ids: list[str] = Field(min_length=1)
     operators: dict[str, OperatorHabits] = Field(min_length=1)
     object_instances: list[str] = Field(min_length=1)
-    initial_state_bin: str
+    initial_state_bins: list[str] = Field(min_length=1)
     episodes_per_cell: int = Field(ge=1)
     rates_hz: Rates
     image: ImageSize
@@ -127,7 +139,9 @@ class CaptureConfig(StrictModel):
     transport_ms: dict[str, float]
     calibration: CalibrationCaptureConfig
     label_disagreement_rate: float = Field(ge=0, le=1)
+    bounded_first_block: BoundedBlockConfig
     scenarios: list[ScenarioConfig]
+    faults: list[FaultSpec] = Field(description="defects injected into what the recorder writes; see schemas/faults.py")
     workers: int = Field(ge=1)
 
 
@@ -149,17 +163,20 @@ class CaptureParams(StrictModel):
         unknown = [o for o in cap.object_instances if o not in self.task.object_instances]
         if unknown:
             raise ValueError(f"capture.object_instances: {unknown} not in the task card's object_instances")
-        if cap.scene_id not in SCENES:
-            raise ValueError(f"capture.scene_id: {cap.scene_id!r} is not one of {sorted(SCENES)}")
-        if cap.initial_state_bin not in self.task.initial_state_bins:
-            raise ValueError(f"capture.initial_state_bin: {cap.initial_state_bin!r} not in task.initial_state_bins")
+        unknown_scenes = [s for s in cap.scene_ids if s not in SCENES]
+        if unknown_scenes:
+            raise ValueError(f"capture.scene_ids: {unknown_scenes} not among {sorted(SCENES)}")
+        unknown_bins = [b for b in cap.initial_state_bins if b not in self.task.initial_state_bins]
+        if unknown_bins:
+            raise ValueError(f"capture.initial_state_bins: {unknown_bins} not in task.initial_state_bins")
         bad_bins = [k for k, v in self.task.initial_state_bins.items() if not 0 <= v < len(INITIAL_STATE_BINS)]
         if bad_bins:
             raise ValueError(f"task.initial_state_bins: {bad_bins} outside the simulator's {len(INITIAL_STATE_BINS)} bins")
-        n_episodes = len(cap.operators) * len(cap.object_instances) * cap.episodes_per_cell
-        beyond = [sc.episode for sc in cap.scenarios if sc.episode >= n_episodes]
+        n_episodes = (len(cap.operators) * len(cap.scene_ids) * len(cap.object_instances)
+                      * len(cap.initial_state_bins) * cap.episodes_per_cell)
+        beyond = [sc.episode for sc in [*cap.scenarios, *cap.faults] if sc.episode >= n_episodes]
         if beyond:
-            raise ValueError(f"capture.scenarios: episode(s) {beyond} beyond the plan's {n_episodes} episodes")
+            raise ValueError(f"capture.scenarios/faults: episode(s) {beyond} beyond the plan's {n_episodes} episodes")
         missing_clocks = {"device", "controller", "gripper", "ft_sensor", "camera_wrist", "camera_scene"} - set(cap.clocks)
         if missing_clocks:
             raise ValueError(f"capture.clocks: missing {sorted(missing_clocks)}")
@@ -167,20 +184,31 @@ class CaptureParams(StrictModel):
 
 
 def plan_episodes(params: CaptureParams) -> list[dict]:
-    """Deterministic plan: one block per operator; UUIDs derive from the session and position."""
+    """Deterministic plan: one collection block per operator and scene (a new scene means a new
+    camera setup, hence a new calibration epoch); UUIDs derive from the session and the cell."""
     cap = params.capture
-    plan, t_host = [], 0.0
-    for b, operator_id in enumerate(cap.operators):
+    plan = []
+    for b, (operator_id, scene_id) in enumerate(itertools.product(cap.operators, cap.scene_ids)):
         index = 0
-        for obj in cap.object_instances:
-            for rep in range(cap.episodes_per_cell):
-                uuid = str(uuidlib.uuid5(UUID_NAMESPACE, f"{cap.session_id}/{operator_id}/{obj}/{rep}"))
-                plan.append({"uuid": uuid, "block_id": f"block_{b:02d}_{operator_id}", "index": index,
-                             "position": len(plan),
-                             "operator_id": operator_id, "object": obj,
-                             "seed": cap.seed * 1000 + len(plan)})
-                index += 1
+        for obj, state_bin, rep in itertools.product(cap.object_instances, cap.initial_state_bins,
+                                                     range(cap.episodes_per_cell)):
+            uuid = str(uuidlib.uuid5(UUID_NAMESPACE, f"{cap.session_id}/{operator_id}/{scene_id}/{obj}/{state_bin}/{rep}"))
+            plan.append({"uuid": uuid, "block_id": f"block_{b:02d}_{operator_id}_{scene_id}", "block": b,
+                         "index": index, "position": len(plan), "operator_id": operator_id, "scene": scene_id,
+                         "object": obj, "bin": state_bin, "seed": cap.seed * 1000 + len(plan)})
+            index += 1
     return plan
+
+
+def safety_limits(params: CaptureParams, item: dict) -> SafetyLimitsRecord:
+    """The limits in force for this episode: the robot's, or the reduced ones of a bounded first block."""
+    robot, bounded = params.robot.safety, params.capture.bounded_first_block
+    if bounded.enabled and item["block"] == 0:
+        return SafetyLimitsRecord(workspace_min_m=bounded.workspace_min_m, workspace_max_m=bounded.workspace_max_m,
+                                  velocity_scale=bounded.velocity_scale, force_limit_n=robot.force_limit_n,
+                                  bounded=True)
+    return SafetyLimitsRecord(workspace_min_m=robot.workspace_min_m, workspace_max_m=robot.workspace_max_m,
+                              velocity_scale=robot.velocity_scale, force_limit_n=robot.force_limit_n, bounded=False)
 
 
 def sim_spec(params: CaptureParams, item: dict):
@@ -193,6 +221,7 @@ def sim_spec(params: CaptureParams, item: dict):
 
     cap, task, robot = params.capture, params.task, params.robot
     peg = task.object_instances[item["object"]]
+    limits = safety_limits(params, item)
     rates = cap.rates_hz
     return EpisodeSimSpec(
         robot=robot.name,
@@ -200,13 +229,12 @@ def sim_spec(params: CaptureParams, item: dict):
         peg=PegSpec(instance_id=item["object"], shape="box" if peg.shape == "square" else "cylinder",
                     size_m=peg.size_mm * 1e-3, height_m=peg.height_mm * 1e-3, mass_kg=peg.mass_kg,
                     rgba=tuple(peg.rgba)),
-        scene=SCENES[cap.scene_id], seed=item["seed"], initial_state_bin=task.initial_state_bins[cap.initial_state_bin],
+        scene=SCENES[item["scene"]], seed=item["seed"], initial_state_bin=task.initial_state_bins[item["bin"]],
         device_hz=rates.device, control_hz=rates.control, joint_state_hz=rates.joint_state, gripper_hz=rates.gripper,
         force_hz=rates.force, camera_fps=rates.camera, image_height=cap.image.height, image_width=cap.image.width,
         max_duration_s=task.termination.max_duration_s,
-        safety=SafetyLimits(workspace_min_m=tuple(robot.safety.workspace_min_m),
-                            workspace_max_m=tuple(robot.safety.workspace_max_m),
-                            velocity_scale=robot.safety.velocity_scale, force_limit_n=robot.safety.force_limit_n),
+        safety=SafetyLimits(workspace_min_m=tuple(limits.workspace_min_m), workspace_max_m=tuple(limits.workspace_max_m),
+                            velocity_scale=limits.velocity_scale, force_limit_n=limits.force_limit_n),
         label_disagreement_rate=cap.label_disagreement_rate,
         **scenario_fields(cap, item["position"]),
         tolerances=InsertionTolerances(min_depth_m=task.success.min_depth_mm * 1e-3,
@@ -234,7 +262,9 @@ def episode_context(params: CaptureParams, item: dict, t_host_start: float) -> E
     return EpisodeContext(
         episode_uuid=item["uuid"], session_id=cap.session_id, block_id=item["block_id"],
         index_in_block=item["index"], operator_id=item["operator_id"], object_instance=item["object"],
-        scene_id=cap.scene_id, task_card_version=params.task.card_version, initial_state_bin=cap.initial_state_bin,
+        scene_id=item["scene"], task_card_version=params.task.card_version, initial_state_bin=item["bin"],
+        safety_limits=safety_limits(params, item),
+        faults=tuple(faults_for_episode(cap.faults, item["position"])),
         t_host_start=t_host_start, rates_hz=cap.rates_hz.model_dump(),
         clocks={k: ClockTruth(**v.model_dump()) for k, v in cap.clocks.items()},
         transport_ms=cap.transport_ms, camera_regime=CameraRegime(**cap.camera_regime.model_dump()),
@@ -266,7 +296,7 @@ def _simulate_job(args):
 def _board_job(args):
     from demogate.sim.board import BoardSpec, render_board_views
 
-    params_json, seed = args
+    params_json, seed, scene_id = args
     params = CaptureParams.model_validate_json(params_json)
     cap = params.capture
     board = BoardSpec(inner_corners=tuple(cap.calibration.board.inner_corners), square_m=cap.calibration.board.square_m)
@@ -275,9 +305,9 @@ def _board_job(args):
                                             ("probe_open", cap.calibration.probe_views),
                                             ("probe_close", cap.calibration.probe_views))):
         views[purpose] = [image for image, _pose in render_board_views(
-            params.robot.name, cap.scene_id, n_views, (cap.image.height, cap.image.width), seed=seed * 10 + k,
+            params.robot.name, scene_id, n_views, (cap.image.height, cap.image.width), seed=seed * 10 + k,
             board=board)]
-    return views, camera_truth(params)
+    return views, camera_truth(params, scene_id)
 
 
 def write_captures(params: CaptureParams, block_id: str, t_host: float, views: dict, out_dir: Path):
@@ -300,28 +330,28 @@ def write_captures(params: CaptureParams, block_id: str, t_host: float, views: d
 def coverage_table(plan: list[dict], truths: list[dict], cap: CaptureConfig) -> dict:
     """Episodes per cell of operator x object x scene x block x initial-state bin; empty cells listed."""
     outcome = {t["episode_uuid"]: t["outcome"] for t in truths}
+    key = lambda op, obj, scene, block, state_bin: "|".join((op, obj, scene, block, state_bin))  # noqa: E731
     cells: dict[str, dict] = {}
     for item in plan:
-        key = "|".join((item["operator_id"], item["object"], cap.scene_id, item["block_id"], cap.initial_state_bin))
-        cell = cells.setdefault(key, {"episodes": 0, "successes": 0, "failures": 0})
+        cell = cells.setdefault(key(item["operator_id"], item["object"], item["scene"], item["block_id"], item["bin"]),
+                                {"episodes": 0, "successes": 0, "failures": 0})
         cell["episodes"] += 1
-        ok = bool(outcome[item["uuid"]]["success"])
-        cell["successes" if ok else "failures"] += 1
-    blocks = sorted({i["block_id"] for i in plan})
-    empty = ["|".join((op, obj, cap.scene_id, block, cap.initial_state_bin))
-             for op in cap.operators for obj in cap.object_instances for block in blocks
-             if "|".join((op, obj, cap.scene_id, block, cap.initial_state_bin)) not in cells]
+        cell["successes" if outcome[item["uuid"]]["success"] else "failures"] += 1
+    blocks = sorted({(i["block_id"], i["scene"]) for i in plan})
+    empty = [key(op, obj, scene, block, state_bin) for op in cap.operators for obj in cap.object_instances
+             for block, scene in blocks for state_bin in cap.initial_state_bins
+             if key(op, obj, scene, block, state_bin) not in cells]
     return {"axes": ["operator", "object_instance", "scene", "block", "initial_state_bin"], "cells": cells,
             "empty_cells": empty}
 
 
-def camera_truth(params: CaptureParams) -> dict:
+def camera_truth(params: CaptureParams, scene_id: str) -> dict:
     """True intrinsics of the scene camera, which calibrate must recover without reading them."""
     from demogate.sim.board import board_model_for, camera_intrinsics
 
     cap = params.capture
     size = (cap.image.height, cap.image.width)
-    model = board_model_for(params.robot.name, cap.scene_id, size)
+    model = board_model_for(params.robot.name, scene_id, size)
     return {"scene": {"K": camera_intrinsics(model, "scene", cap.image.width, cap.image.height).tolist()}}
 
 
@@ -349,7 +379,9 @@ def capture_session(params: CaptureParams, out_dir: Path, truth_dir: Path) -> di
             truths.append(record(params, item, t_start, sim, out_dir, encode))
             progress("capture_sim", i + 1, len(plan), item["uuid"])
     with ProcessPoolExecutor(min(cap.workers, len(block_ids)), **fresh) as pool:
-        boards = list(pool.map(_board_job, [(params_json, cap.seed + b) for b in range(len(block_ids))]))
+        block_scene = {item["block_id"]: item["scene"] for item in plan}
+        boards = list(pool.map(_board_job, [(params_json, cap.seed + b, block_scene[block_id])
+                                            for b, block_id in enumerate(block_ids)]))
     for block_id, (views, cameras) in zip(block_ids, boards):
         items = [(item, t) for item, t in zip(plan, starts) if item["block_id"] == block_id]
         captures = write_captures(params, block_id, items[0][1] - 10.0, views, out_dir)
@@ -359,7 +391,7 @@ def capture_session(params: CaptureParams, out_dir: Path, truth_dir: Path) -> di
         session_id=cap.session_id, robot=params.robot.name, task_card_version=params.task.card_version,
         recorder_version=RECORDER_VERSION, blocks=blocks))
     truth_dir.mkdir(parents=True, exist_ok=True)
-    write_json(truth_dir / "session.json", {"cameras": boards[0][1]})
+    write_json(truth_dir / "session.json", {"cameras_by_block": dict(zip(block_ids, (c for _v, c in boards)))})
     for truth in truths:
         write_json(truth_dir / f"{truth['episode_uuid']}.json", truth)
     coverage = coverage_table(plan, truths, cap)

@@ -4,8 +4,10 @@ Per episode: no gap between consecutive sent commands longer than the command
 limit; measured joint state covers the whole commanded span without a long gap;
 every safety event points at a sent command that exists; and the block's closing
 drift probe stayed within threshold (a failing probe quarantines, never deletes).
-Promotion is refused (reject) for a stop hidden inside a success and for an
-evaluator that disagrees with the operator's own success label.
+Every sent command keeps the TCP inside the safety envelope recorded for the
+episode (the reduced one in a bounded-teleoperation block). Promotion is refused
+(reject) for a stop hidden inside a success and for an evaluator that disagrees
+with the operator's own success label.
 """
 
 from __future__ import annotations
@@ -19,8 +21,10 @@ from demogate.gatekit import Findings, write_gate
 from demogate.io import column_array, read_model, read_table
 from demogate.qa_params import QAConfig
 from demogate.rawstore import RawStore
+from demogate.sim.kinematics import ForwardKinematics
 from demogate.stage import atomic_outputs, load_params, run_stage
 from schemas.calibration import CalibrationRegistry
+from schemas.config import RobotConfig
 from schemas.common import AuthorityState, SafetyEventKind, StrictModel, Verdict
 
 STORE = Path("data/raw_store")
@@ -30,11 +34,20 @@ SUMMARY = Path("summaries/gate_c.json")
 
 
 class GateCParams(StrictModel):
+    robot: RobotConfig
     qa: QAConfig
 
 
-def gate_c(store_root: Path, registry_file: Path, qa: QAConfig):
+def envelope_violations(fk: ForwardKinematics, sent_q: np.ndarray, limits) -> int:
+    """Sent commands whose TCP leaves the recorded workspace box (1 mm tolerance)."""
+    pos, _quat = fk.tcp_pose(sent_q)
+    lo, hi = np.asarray(limits.workspace_min_m) - 1e-3, np.asarray(limits.workspace_max_m) + 1e-3
+    return int(np.sum(np.any((pos < lo) | (pos > hi), axis=1)))
+
+
+def gate_c(store_root: Path, registry_file: Path, robot: RobotConfig, qa: QAConfig):
     store = RawStore(store_root)
+    fk = ForwardKinematics(robot.name)
     registry = read_model(registry_file, CalibrationRegistry)
     findings = Findings(store.episode_uuids)
     rows = []
@@ -71,10 +84,19 @@ def gate_c(store_root: Path, registry_file: Path, qa: QAConfig):
             findings.flag(uuid, Verdict.REJECT, "evaluator_operator_disagree",
                           f"evaluator says success={record.evaluation.success}, "
                           f"operator says {record.outcome.operator_success}")
+        if record.safety_limits is None:
+            findings.flag(uuid, Verdict.CONDITIONAL, "safety_envelope_unknown", "no safety limits recorded")
+        else:
+            outside = envelope_violations(fk, column_array(sent, "joint_target"), record.safety_limits)
+            if outside:
+                findings.flag(uuid, Verdict.REJECT, "outside_safety_envelope",
+                              f"{outside} sent commands put the TCP outside the recorded workspace"
+                              + (" of the bounded block" if record.safety_limits.bounded else ""))
         if uuid in registry.quarantined_episodes:
             findings.flag(uuid, Verdict.QUARANTINE, "closing_probe_failed",
                           "the block's closing drift probe exceeded its threshold")
-        rows.append({"episode": uuid[:8], "max command gap ms": round(command_gap, 1),
+        rows.append({"episode": uuid[:8], "bounded": bool(record.safety_limits and record.safety_limits.bounded),
+                     "max command gap ms": round(command_gap, 1),
                      "max state gap ms": round(state_gap, 1), "safety events": len(record.safety_events)})
     closing = [p for p in registry.probes if p.purpose == "probe_close"]
     findings.check("closing_drift_probe", all(p.passed for p in closing),
@@ -86,7 +108,7 @@ def gate_c(store_root: Path, registry_file: Path, qa: QAConfig):
 def main() -> None:
     params = load_params(GateCParams)
     with atomic_outputs(REPORT, SUMMARY) as (report, summary):
-        write_gate(gate_c(STORE, REGISTRY, params.qa), report, summary)
+        write_gate(gate_c(STORE, REGISTRY, params.robot, params.qa), report, summary)
 
 
 if __name__ == "__main__":

@@ -4,12 +4,12 @@ defaults:
 
 seed: 7
 session_id: session_001
-scene_id: cell_a
+scene_ids: [cell_a]             # one collection block per operator and scene
 operators:
   op_alice: {speed_scale: 1.0, tremor_mm: 0.3, overshoot_mm: 3.0, hesitation_s: 0.3}
   op_bob: {speed_scale: 1.25, tremor_mm: 0.6, overshoot_mm: 6.0, hesitation_s: 0.6}
 object_instances: [peg_square_20, peg_round_18]
-initial_state_bin: centre
+initial_state_bins: [centre]
 episodes_per_cell: 2          # per operator x object instance
 rates_hz: {device: 100, control: 50, joint_state: 100, gripper: 10, force: 100, camera: 20}
 image: {width: 96, height: 96}
@@ -25,6 +25,12 @@ calibration:
   board: {inner_corners: [6, 4], square_m: 0.03}
   board_views: 24
   probe_views: 3
+bounded_first_block:          # Gate C: the session's first block under reduced workspace and speed
+  enabled: true
+  workspace_min_m: [0.30, -0.30, 0.02]
+  workspace_max_m: [0.70, 0.30, 0.45]
+  velocity_scale: 0.5
 label_disagreement_rate: 0.0   # share of episodes whose operator label contradicts the evaluator
 scenarios: []                 # scripted events by plan position; see conf/experiment/incidents.yaml
+faults: []                    # injected defects by plan position; see conf/experiment/faults.yaml
 workers: 2

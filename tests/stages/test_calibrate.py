@@ -16,8 +16,9 @@ def test_every_episode_links_to_an_epoch(tiny_project):
 
 def test_intrinsics_are_estimated_from_the_board(tiny_project):
     registry = read_model(tiny_project / "data/calibration/registry.json", CalibrationRegistry)
-    truth = np.array(json.loads((tiny_project / "data/capture_truth/session.json").read_text())["cameras"]["scene"]["K"])
+    truth_by_block = json.loads((tiny_project / "data/capture_truth/session.json").read_text())["cameras_by_block"]
     for epoch in registry.epochs:
+        truth = np.array(truth_by_block[epoch.block_id]["scene"]["K"])
         K = np.array(epoch.parameters["K"])
         assert epoch.residual["rms_px"] < 1.0
         # At 96x96 px, 24 views pin the focal length to about +-6% (measured over 10 seeds) and the

@@ -55,10 +55,12 @@ def test_cameras_are_real_videos_with_drops_as_sequence_gaps(tiny_project):
 
 
 def test_ground_truth_is_kept_apart(tiny_project):
-    truths = list((tiny_project / "data/capture_truth").glob("*.json"))
+    truths = [p for p in (tiny_project / "data/capture_truth").glob("*.json") if p.name != "session.json"]
     assert truths and not list((tiny_project / "data/capture").rglob("*truth*"))
     truth = json.loads(truths[0].read_text())
-    assert {"clocks", "outcome"} <= set(truth)
+    assert {"clocks", "outcome", "cameras"} <= set(truth)
+    session = json.loads((tiny_project / "data/capture_truth/session.json").read_text())
+    assert session["cameras_by_block"]
 
 
 REGIMES = {"healthy": (0.026, 0.25), "congested": (0.27, 0.95)}
@@ -143,3 +145,37 @@ def test_scripted_incidents_are_recorded_and_validate(tmp_path, scenario, expect
         assert owners >= {"human", "policy"}
     if "protective_stop_at_s" in scenario:  # after the release: a stop inside a successful episode
         assert record.outcome.termination == "stop" and record.evaluation.success
+
+
+def test_injected_faults_land_in_the_raw_record_and_in_the_ground_truth(tmp_path):
+    from demogate.video import VideoError
+    from stages.capture_sim import plan_episodes, simulate_and_record
+
+    faults = [
+        {"kind": "teleport", "episode": 0, "stream": "joint_state", "field": "position", "channel": 0,
+         "offset": 0.3, "at_s": 6.0},
+        {"kind": "nan", "episode": 0, "stream": "force", "field": "wrench", "at_s": 7.0, "duration_s": 0.2},
+        {"kind": "sign_flip", "episode": 0, "stream": "teleop.raw", "field": "axes", "channel": 1, "at_s": 3.0},
+        {"kind": "truncated_video", "episode": 0, "stream": "camera.wrist", "keep_fraction": 0.5},
+        {"kind": "missing_modality", "episode": 0, "stream": "camera.scene"},
+        {"kind": "sign_flip", "episode": 1, "stream": "teleop.raw", "field": "axes", "channel": 0, "at_s": 1.0},
+    ]
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    params["capture"]["faults"] = faults
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(params))
+    cfg = load_params(CaptureParams, path)
+    item = plan_episodes(cfg)[0]
+    truth = simulate_and_record(cfg, item, 100.0, tmp_path / "capture")
+    episode = tmp_path / "capture/episodes" / item["uuid"]
+    assert [i["kind"] for i in truth["injections"]].count("sign_flip") == 1  # episode 1's fault stays there
+    assert {i["kind"] for i in truth["injections"]} == {"teleport", "nan", "sign_flip", "truncated_video",
+                                                        "missing_modality"}
+    wrench = column_array(read_table(episode / "force.parquet"), "wrench")
+    nan_rows = np.flatnonzero(np.isnan(wrench).any(axis=1))
+    record = next(i for i in truth["injections"] if i["kind"] == "nan")
+    assert nan_rows.tolist() == list(range(record["first_row"], record["last_row"] + 1))
+    assert not (episode / "camera.scene.mp4").exists() and not (episode / "camera.scene.parquet").exists()
+    assert "scene" in {c.name for c in read_model(episode / "episode.json", EpisodeRecord).cameras}
+    with pytest.raises(VideoError):
+        probe_video(episode / "camera.wrist.mp4")

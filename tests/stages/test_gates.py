@@ -124,3 +124,16 @@ def test_gate_c_rejects_evaluator_operator_disagreement(project_copy):
     report = _report(project_copy, "c")
     assert {r.code for r in report.verdict_of(victim).reasons} == {"evaluator_operator_disagree"}
     assert all(v.verdict == Verdict.PASS for v in report.episodes if v.episode_uuid != victim)
+
+
+def test_gate_c_checks_the_bounded_block_envelope(project_copy):
+    report = _report(project_copy, "c")
+    assert any(row["bounded"] for row in report.tables["continuity"])
+
+    def shrink(record):
+        record["safety_limits"]["workspace_max_m"] = [0.31, 0.0, 0.1]  # far tighter than what was commanded
+
+    victim = _edit_stored_record(project_copy, shrink)
+    run_stage(project_copy, "gate_c")
+    verdict = _report(project_copy, "c").verdict_of(victim)
+    assert "outside_safety_envelope" in {r.code for r in verdict.reasons}

@@ -1,0 +1,16 @@
+# @package _global_
+# One injected defect per class, each on its own episode of the default plan (seed 002: >50 mm
+# teleports and a constant encoder delay; seed 003: a permuted 6D/quaternion flatten order).
+# What was injected where is written to data/capture_truth/<episode>.json ("injections").
+# Ingest refuses several of these outright (non-finite values, out-of-range units, a truncated
+# video): that refusal is the expected outcome of this study today.
+capture:
+  faults:
+    - {kind: teleport, episode: 0, stream: joint_state, field: position, channel: 0, offset: 0.3, at_s: 6.0}
+    - {kind: unit_error, episode: 1, stream: joint_state, field: position, scale: 57.29578, at_s: 4.0, duration_s: 1.0}
+    - {kind: sign_flip, episode: 2, stream: teleop.raw, field: axes, channel: 1, at_s: 3.0}
+    - {kind: channel_permutation, episode: 3, stream: action.mapped, field: tcp_quat, channels: [0, 2, 1, 3], at_s: 0.0}
+    - {kind: frozen, episode: 4, stream: gripper_state, field: width, at_s: 5.0, duration_s: 2.0}
+    - {kind: nan, episode: 5, stream: force, field: wrench, at_s: 7.0, duration_s: 0.2}
+    - {kind: timestamp_duplicate, episode: 6, stream: joint_state, at_s: 8.0, duration_s: 0.1}
+    - {kind: missing_modality, episode: 7, stream: camera.scene}
