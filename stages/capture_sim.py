@@ -276,6 +276,12 @@ def record(params: CaptureParams, item: dict, t_host_start: float, sim, out_dir:
     truth = record_episode(sim, episode_context(params, item, t_host_start), out_dir / "episodes" / item["uuid"],
                            encode)
     truth["duration_s"] = float(sim.joint_state.t[-1])
+    # True object and tool poses at 10 Hz: what accuracy checks compare estimates against.
+    poses = sim.truth
+    step = max(1, int(round(len(poses.t) / max(poses.t[-1], 1e-9) / 10.0)))
+    truth["poses"] = {"t": poses.t[::step].round(4).tolist(), "peg_pos_world": poses.peg_pos[::step].round(5).tolist(),
+                      "peg_quat_world": poses.peg_quat[::step].round(6).tolist(),
+                      "tcp_pos_base": poses.tcp_pos[::step].round(5).tolist()}
     return truth
 
 
@@ -346,13 +352,18 @@ def coverage_table(plan: list[dict], truths: list[dict], cap: CaptureConfig) -> 
 
 
 def camera_truth(params: CaptureParams, scene_id: str) -> dict:
-    """True intrinsics of the scene camera, which calibrate must recover without reading them."""
-    from demogate.sim.board import board_model_for, camera_intrinsics
+    """True intrinsics and pose of the scene camera, which calibrate must recover without reading them."""
+    import mujoco
+
+    from demogate.sim.board import board_model_for, camera_intrinsics, camera_pose_world
 
     cap = params.capture
     size = (cap.image.height, cap.image.width)
     model = board_model_for(params.robot.name, scene_id, size)
-    return {"scene": {"K": camera_intrinsics(model, "scene", cap.image.width, cap.image.height).tolist()}}
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    return {"scene": {"K": camera_intrinsics(model, "scene", cap.image.width, cap.image.height).tolist(),
+                      "T_world_camera": camera_pose_world(model, data, "scene").tolist()}}
 
 
 def capture_session(params: CaptureParams, out_dir: Path, truth_dir: Path) -> dict:

@@ -60,7 +60,10 @@ def test_ground_truth_is_kept_apart(tiny_project):
     truth = json.loads(truths[0].read_text())
     assert {"clocks", "outcome", "cameras"} <= set(truth)
     session = json.loads((tiny_project / "data/capture_truth/session.json").read_text())
-    assert session["cameras_by_block"]
+    camera = next(iter(session["cameras_by_block"].values()))["scene"]
+    assert np.array(camera["K"]).shape == (3, 3) and np.array(camera["T_world_camera"]).shape == (4, 4)
+    poses = truth["poses"]
+    assert len(poses["t"]) == len(poses["peg_pos_world"]) > 10 and np.all(np.diff(poses["t"]) > 0)
 
 
 REGIMES = {"healthy": (0.026, 0.25), "congested": (0.27, 0.95)}
@@ -179,3 +182,21 @@ def test_injected_faults_land_in_the_raw_record_and_in_the_ground_truth(tmp_path
     assert "scene" in {c.name for c in read_model(episode / "episode.json", EpisodeRecord).cameras}
     with pytest.raises(VideoError):
         probe_video(episode / "camera.wrist.mp4")
+
+
+@pytest.mark.parametrize("robot", sorted(p.stem for p in (ROOT / "conf/robot").glob("*.yaml")))
+def test_every_robot_config_records_an_episode_that_validates(tmp_path, robot):
+    from demogate.validate import validate_episode
+    from stages.capture_sim import plan_episodes, simulate_and_record
+
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    params["robot"] = yaml.safe_load((ROOT / f"conf/robot/{robot}.yaml").read_text())
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(params))
+    cfg = load_params(CaptureParams, path)
+    item = plan_episodes(cfg)[0]
+    truth = simulate_and_record(cfg, item, 100.0, tmp_path / "capture")
+    record, samples, frames = validate_episode(tmp_path / "capture/episodes" / item["uuid"])
+    assert record.robot == robot and record.dof == params["robot"]["dof"]
+    assert truth["outcome"]["success"] and record.evaluation.success
+    assert frames["wrist"] == samples["camera.wrist"] > 100
