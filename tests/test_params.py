@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import importlib
-import sys
 
 import pytest
 import yaml
@@ -12,7 +11,6 @@ from demogate.errors import InputError
 from demogate.stage import load_params
 from tests.helpers import ROOT, STAGE_ORDER, run, run_stage
 
-sys.path.insert(0, str(ROOT))
 
 
 def test_composing_conf_reproduces_committed_params(tmp_path):
