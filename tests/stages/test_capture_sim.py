@@ -1,5 +1,6 @@
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -66,6 +67,15 @@ def test_ground_truth_is_kept_apart(tiny_project):
     assert len(poses["t"]) == len(poses["peg_pos_world"]) > 10 and np.all(np.diff(poses["t"]) > 0)
 
 
+def _capture_params(tmp_path, edit) -> Path:
+    """The committed params.yaml with one edit, written beside the test: what load_params reads."""
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    edit(params)
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(params))
+    return path
+
+
 REGIMES = {"healthy": (0.026, 0.25), "congested": (0.27, 0.95)}
 
 
@@ -90,10 +100,7 @@ def test_camera_regimes_reproduce_the_measured_link_statistics(name):
     (lambda p: p["capture"].update(object_instances=["peg_missing"]), "capture.object_instances"),
 ])
 def test_impossible_configs_are_refused_naming_the_key(tmp_path, edit, key):
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
-    edit(params)
-    path = tmp_path / "params.yaml"
-    path.write_text(yaml.safe_dump(params))
+    path = _capture_params(tmp_path, edit)
     with pytest.raises(InputError) as err:
         load_params(CaptureParams, path)
     assert key in str(err.value)
@@ -128,11 +135,8 @@ def test_scripted_incidents_are_recorded_and_validate(tmp_path, scenario, expect
     from demogate.validate import validate_episode
     from stages.capture_sim import plan_episodes, simulate_and_record
 
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
-    params["capture"]["scenarios"] = [{"episode": 0, **scenario}]
-    path = tmp_path / "params.yaml"
-    path.write_text(yaml.safe_dump(params))
-    cfg = load_params(CaptureParams, path)
+    cfg = load_params(CaptureParams, _capture_params(
+        tmp_path, lambda p: p["capture"].update(scenarios=[{"episode": 0, **scenario}])))
     item = plan_episodes(cfg)[0]
     truth = simulate_and_record(cfg, item, 100.0, tmp_path / "capture")
     record, _samples, _frames = validate_episode(tmp_path / "capture/episodes" / item["uuid"])
@@ -163,11 +167,7 @@ def test_injected_faults_land_in_the_raw_record_and_in_the_ground_truth(tmp_path
         {"kind": "missing_modality", "episode": 0, "stream": "camera.scene"},
         {"kind": "sign_flip", "episode": 1, "stream": "teleop.raw", "field": "axes", "channel": 0, "at_s": 1.0},
     ]
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
-    params["capture"]["faults"] = faults
-    path = tmp_path / "params.yaml"
-    path.write_text(yaml.safe_dump(params))
-    cfg = load_params(CaptureParams, path)
+    cfg = load_params(CaptureParams, _capture_params(tmp_path, lambda p: p["capture"].update(faults=faults)))
     item = plan_episodes(cfg)[0]
     truth = simulate_and_record(cfg, item, 100.0, tmp_path / "capture")
     episode = tmp_path / "capture/episodes" / item["uuid"]
@@ -189,14 +189,11 @@ def test_every_robot_config_records_an_episode_that_validates(tmp_path, robot):
     from demogate.validate import validate_episode
     from stages.capture_sim import plan_episodes, simulate_and_record
 
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
-    params["robot"] = yaml.safe_load((ROOT / f"conf/robot/{robot}.yaml").read_text())
-    path = tmp_path / "params.yaml"
-    path.write_text(yaml.safe_dump(params))
-    cfg = load_params(CaptureParams, path)
+    robot_cfg = yaml.safe_load((ROOT / f"conf/robot/{robot}.yaml").read_text())
+    cfg = load_params(CaptureParams, _capture_params(tmp_path, lambda p: p.update(robot=robot_cfg)))
     item = plan_episodes(cfg)[0]
     truth = simulate_and_record(cfg, item, 100.0, tmp_path / "capture")
     record, samples, frames = validate_episode(tmp_path / "capture/episodes" / item["uuid"])
-    assert record.robot == robot and record.dof == params["robot"]["dof"]
+    assert record.robot == robot and record.dof == robot_cfg["dof"]
     assert truth["outcome"]["success"] and record.evaluation.success
     assert frames["wrist"] == samples["camera.wrist"] > 100
