@@ -68,10 +68,16 @@ capture:
     burst_max_frames: 1
     reorder_probability: 0.0
     duplicate_probability: 0.0
+    decode_ms: 4.0
+    decode_jitter_ms: 1.0
   seed: 7
   session_id: session_001
   scene_ids:
   - cell_a
+  roster:
+  - op_alice
+  - op_bob
+  - op_carol
   operators:
     op_alice:
       speed_scale: 1.0
@@ -83,6 +89,14 @@ capture:
       tremor_mm: 0.6
       overshoot_mm: 6.0
       hesitation_s: 0.6
+      perception_noise_mm: 0.6
+    op_carol:
+      speed_scale: 0.85
+      tremor_mm: 0.9
+      overshoot_mm: 4.0
+      hesitation_s: 0.9
+      perception_noise_mm: 0.8
+      reclutch_in_transport: false
   object_instances:
   - peg_square_20
   - peg_round_18

@@ -68,6 +68,10 @@ class CameraRegime:
     burst_probability: float = 0.0
     burst_max_frames: int = 1
     reorder_probability: float = 0.0
+    # The driver decodes a delivered frame before the recorder sees it: a term of its own beside
+    # transport and exposure, because a loaded host stretches decoding, not the link.
+    decode_ms: float = 0.0
+    decode_jitter_ms: float = 0.0
     duplicate_probability: float = 0.0
 
 
@@ -225,8 +229,11 @@ def record_episode(sim, ctx: EpisodeContext, out_dir: Path, encode=encode_video)
         rows = np.repeat(kept, np.where(duplicated, 2, 1))
         domain = f"camera_{name}"
         t_true = np.asarray(t_mid)[rows]
+        # Delivery = exposure midpoint + half the exposure (readout) + transport + decode, each its own term.
         cols = base(t_true, domain, transport_ms=regime.transport_ms + regime.exposure_ms / 2,
                     jitter_ms=regime.transport_jitter_ms)
+        decode_s = _arrival(rng, np.zeros(len(rows)), regime.decode_ms, regime.decode_jitter_ms)
+        cols["t_arrival"] = cols["t_arrival"] + decode_s
         period = 1.0 / ctx.rates_hz["camera"]
         late = rng.random(len(rows)) < regime.reorder_probability
         late[0] = False
@@ -249,7 +256,17 @@ def record_episode(sim, ctx: EpisodeContext, out_dir: Path, encode=encode_video)
         gaps = np.diff(np.asarray(t_mid)[kept])
         camera_truth[name] = {"frames_rendered": int(len(t_mid)), "frames_dropped": int((~keep).sum()),
                               "drop_fraction": float((~keep).mean()), "max_gap_s": float(gaps.max(initial=0.0)),
-                              "duplicates": int(duplicated.sum()), "late_deliveries": int(late.sum())}
+                              "duplicates": int(duplicated.sum()), "late_deliveries": int(late.sum()),
+                              # Per-frame truth, by rendered-frame index (= recorded seq), for mask accuracy.
+                              "dropped_seq": np.flatnonzero(~keep).tolist(),
+                              "duplicated_seq": kept[duplicated].tolist(),
+                              "late_seq": rows[late].tolist(),
+                              "latency_terms_ms": {"readout": regime.exposure_ms / 2,
+                                                   "transport": regime.transport_ms,
+                                                   "transport_jitter_mean": regime.transport_jitter_ms,
+                                                   "decode": regime.decode_ms,
+                                                   "decode_jitter_mean": regime.decode_jitter_ms},
+                              "decode_delay_s_mean": float(decode_s.mean()) if len(rows) else 0.0}
 
     duration = float(max(js.t[-1], sent.t[-1]))
     outcome = sim.outcome

@@ -42,6 +42,8 @@ class OperatorHabits(StrictModel):
     tremor_mm: float = Field(ge=0)
     overshoot_mm: float = Field(ge=0)
     hesitation_s: float = Field(ge=0)
+    perception_noise_mm: float = Field(0.4, ge=0, description="error of what the operator sees, 1 sigma")
+    reclutch_in_transport: bool = Field(True, description="releases and re-grabs the clutch mid-transport")
 
 
 class Rates(StrictModel):
@@ -68,6 +70,8 @@ class CameraRegimeConfig(StrictModel):
     burst_max_frames: int = Field(ge=1)
     reorder_probability: float = Field(ge=0, lt=1)
     duplicate_probability: float = Field(ge=0, lt=1)
+    decode_ms: float = Field(ge=0, description="mean driver decode delay after delivery")
+    decode_jitter_ms: float = Field(ge=0, description="mean of the exponential decode-delay tail")
 
 
 class ClockConfig(StrictModel):
@@ -128,7 +132,10 @@ class CaptureConfig(StrictModel):
     seed: int
     session_id: str
     scene_ids: list[str] = Field(min_length=1)
+    # Habits of every operator the cell knows; `roster` picks who collects in this session. Two keys
+    # because Hydra merges dicts: an experiment can shrink a list, not delete dictionary entries.
     operators: dict[str, OperatorHabits] = Field(min_length=1)
+    roster: list[str] = Field(min_length=1, description="operators collecting this session, in block order")
     object_instances: list[str] = Field(min_length=1)
     initial_state_bins: list[str] = Field(min_length=1)
     episodes_per_cell: int = Field(ge=1)
@@ -172,7 +179,12 @@ class CaptureParams(StrictModel):
         bad_bins = [k for k, v in self.task.initial_state_bins.items() if not 0 <= v < len(INITIAL_STATE_BINS)]
         if bad_bins:
             raise ValueError(f"task.initial_state_bins: {bad_bins} outside the simulator's {len(INITIAL_STATE_BINS)} bins")
-        n_episodes = (len(cap.operators) * len(cap.scene_ids) * len(cap.object_instances)
+        unknown_ops = [o for o in cap.roster if o not in cap.operators]
+        if unknown_ops:
+            raise ValueError(f"capture.roster: {unknown_ops} have no habits in capture.operators")
+        if len(set(cap.roster)) != len(cap.roster):
+            raise ValueError(f"capture.roster: {cap.roster} lists an operator twice")
+        n_episodes = (len(cap.roster) * len(cap.scene_ids) * len(cap.object_instances)
                       * len(cap.initial_state_bins) * cap.episodes_per_cell)
         beyond = [sc.episode for sc in [*cap.scenarios, *cap.faults] if sc.episode >= n_episodes]
         if beyond:
@@ -188,7 +200,7 @@ def plan_episodes(params: CaptureParams) -> list[dict]:
     camera setup, hence a new calibration epoch); UUIDs derive from the session and the cell."""
     cap = params.capture
     plan = []
-    for b, (operator_id, scene_id) in enumerate(itertools.product(cap.operators, cap.scene_ids)):
+    for b, (operator_id, scene_id) in enumerate(itertools.product(cap.roster, cap.scene_ids)):
         index = 0
         for obj, state_bin, rep in itertools.product(cap.object_instances, cap.initial_state_bins,
                                                      range(cap.episodes_per_cell)):
@@ -344,7 +356,7 @@ def coverage_table(plan: list[dict], truths: list[dict], cap: CaptureConfig) -> 
         cell["episodes"] += 1
         cell["successes" if outcome[item["uuid"]]["success"] else "failures"] += 1
     blocks = sorted({(i["block_id"], i["scene"]) for i in plan})
-    empty = [key(op, obj, scene, block, state_bin) for op in cap.operators for obj in cap.object_instances
+    empty = [key(op, obj, scene, block, state_bin) for op in cap.roster for obj in cap.object_instances
              for block, scene in blocks for state_bin in cap.initial_state_bins
              if key(op, obj, scene, block, state_bin) not in cells]
     return {"axes": ["operator", "object_instance", "scene", "block", "initial_state_bin"], "cells": cells,
@@ -408,7 +420,7 @@ def capture_session(params: CaptureParams, out_dir: Path, truth_dir: Path) -> di
     coverage = coverage_table(plan, truths, cap)
     write_json(out_dir / "coverage.json", coverage)
     successes = sum(bool(t["outcome"]["success"]) for t in truths)
-    return {"episodes": len(truths), "successes": successes, "operators": len(cap.operators),
+    return {"episodes": len(truths), "successes": successes, "operators": len(cap.roster),
             "object_instances": len(cap.object_instances),
             "sim_seconds": round(sum(t["duration_s"] for t in truths), 2)}
 

@@ -5,9 +5,12 @@ defaults:
 seed: 7
 session_id: session_001
 scene_ids: [cell_a]             # one collection block per operator and scene
-operators:
+roster: [op_alice, op_bob, op_carol]   # who collects this session; one block per operator and scene
+operators:                    # habits of every operator the cell knows
   op_alice: {speed_scale: 1.0, tremor_mm: 0.3, overshoot_mm: 3.0, hesitation_s: 0.3}
-  op_bob: {speed_scale: 1.25, tremor_mm: 0.6, overshoot_mm: 6.0, hesitation_s: 0.6}
+  op_bob: {speed_scale: 1.25, tremor_mm: 0.6, overshoot_mm: 6.0, hesitation_s: 0.6, perception_noise_mm: 0.6}
+  op_carol: {speed_scale: 0.85, tremor_mm: 0.9, overshoot_mm: 4.0, hesitation_s: 0.9, perception_noise_mm: 0.8,
+             reclutch_in_transport: false}
 object_instances: [peg_square_20, peg_round_18]
 initial_state_bins: [centre]
 episodes_per_cell: 2          # per operator x object instance

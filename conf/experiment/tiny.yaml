@@ -2,6 +2,7 @@
 # Smallest run that still exercises every stage: used by the end-to-end tests.
 capture:
   episodes_per_cell: 1
+  roster: [op_alice, op_bob]
   operators:
     op_alice: {speed_scale: 1.4, tremor_mm: 0.3, overshoot_mm: 3.0, hesitation_s: 0.0}
     op_bob: {speed_scale: 1.4, tremor_mm: 0.6, overshoot_mm: 6.0, hesitation_s: 0.0}

@@ -98,12 +98,34 @@ def test_camera_regimes_reproduce_the_measured_link_statistics(name):
     (lambda p: p["robot"].update(name="kuka"), "robot.name"),
     (lambda p: p["capture"]["camera_regime"].update(drop_probability=1.5), "capture.camera_regime.drop_probability"),
     (lambda p: p["capture"].update(object_instances=["peg_missing"]), "capture.object_instances"),
+    (lambda p: p["capture"].update(roster=["op_alice", "op_nobody"]), "capture.roster"),
+    (lambda p: p["capture"]["camera_regime"].update(decode_ms=-1.0), "capture.camera_regime.decode_ms"),
 ])
 def test_impossible_configs_are_refused_naming_the_key(tmp_path, edit, key):
     path = _capture_params(tmp_path, edit)
     with pytest.raises(InputError) as err:
         load_params(CaptureParams, path)
     assert key in str(err.value)
+
+
+def test_default_session_has_three_operators_with_distinct_habits():
+    cfg = load_params(CaptureParams, ROOT / "params.yaml").capture
+    assert len(cfg.roster) >= 3
+    habits = {tuple(cfg.operators[o].model_dump().values()) for o in cfg.roster}
+    assert len(habits) == len(cfg.roster)
+
+
+def test_camera_delivery_keeps_decode_delay_as_its_own_term(tiny_project):
+    truth_file = next(p for p in (tiny_project / "data/capture_truth").glob("*.json") if p.name != "session.json")
+    cameras = json.loads(truth_file.read_text())["cameras"]
+    regime = yaml.safe_load((ROOT / "conf/capture/camera_regime/healthy.yaml").read_text())
+    for name, camera in cameras.items():
+        terms = camera["latency_terms_ms"]
+        assert terms["decode"] == regime["decode_ms"] > 0 and terms["transport"] == regime["transport_ms"]
+        # The realised decode delays average the configured mean plus its exponential tail.
+        expected = (regime["decode_ms"] + regime["decode_jitter_ms"]) * 1e-3
+        assert abs(camera["decode_delay_s_mean"] - expected) < 0.5e-3, name
+        assert len(camera["dropped_seq"]) == camera["frames_dropped"]
 
 
 def test_coverage_table_lists_cells_and_empty_cells(tiny_project):

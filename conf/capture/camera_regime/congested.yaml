@@ -8,3 +8,5 @@ burst_probability: 0.04
 burst_max_frames: 15
 reorder_probability: 0.02
 duplicate_probability: 0.01
+decode_ms: 6.0               # driver decode after delivery (a loaded host stretches it)
+decode_jitter_ms: 4.0

@@ -8,3 +8,5 @@ burst_probability: 0.0
 burst_max_frames: 1
 reorder_probability: 0.0
 duplicate_probability: 0.0
+decode_ms: 4.0               # driver decode after delivery (a loaded host stretches it)
+decode_jitter_ms: 1.0
