@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from schemas.faults import FILE_KINDS, STREAM_COLUMNS, VALUE_KINDS, FaultSpec, InjectionRecord
+from schemas.faults import CAMERA_STREAMS, FILE_KINDS, STREAM_COLUMNS, VALUE_KINDS, FaultSpec, InjectionRecord
 
 
 def faults_for_episode(faults: Iterable[FaultSpec], episode: int) -> list[FaultSpec]:
@@ -106,6 +106,16 @@ def _teleport(v, rows, fault):
     return row, {"value_before": before, "value_after": float(v[idx][0])}
 
 
+def _velocity_spike(v, rows, fault):
+    # A step that persists through the window: one impossible velocity, then the signal carries on offset
+    # (a slipped encoder count or a re-homed axis), unlike a teleport, which comes back the next sample.
+    _require_float(v, fault)
+    idx = _index(v, rows, fault.channel, fault)
+    before = float(v[idx][0])
+    v[idx] = v[idx] + fault.offset
+    return rows, {"value_before": before, "value_after": float(v[idx][0])}
+
+
 def _frozen(v, rows, fault):
     # A stuck sensor keeps publishing its last good value; its timestamps and seq keep advancing.
     if rows.size < 2:
@@ -116,7 +126,8 @@ def _frozen(v, rows, fault):
 
 _VALUE_FAULTS: dict[str, Callable] = {
     "nan": _nan, "inf": _inf, "unit_error": _unit_error, "sign_flip": _sign_flip,
-    "channel_permutation": _channel_permutation, "teleport": _teleport, "frozen": _frozen,
+    "channel_permutation": _channel_permutation, "teleport": _teleport, "velocity_spike": _velocity_spike,
+    "frozen": _frozen,
 }
 assert set(_VALUE_FAULTS) == VALUE_KINDS
 
@@ -129,6 +140,30 @@ def _timestamp_duplicate(columns: dict[str, np.ndarray], rows: np.ndarray, fault
     held = float(t_event[rows[0]])
     t_event[rows] = held
     return rows, {"held_row": int(rows[0]), "t_event_held": held}
+
+
+def _clock_shift(columns, rows, fault):
+    # The stream's clock reads wrong from the onset on (clock_jump) or over the window (clock_offset, by
+    # default the whole episode: a constant delay such as seed 002's encoder). Arrivals are unchanged:
+    # the host still receives the samples when it did.
+    columns["t_event"][rows] = columns["t_event"][rows] + fault.shift_s
+    return rows, {"shift_s": float(fault.shift_s)}
+
+
+def _reorder(columns, rows, fault):
+    # Every other sample of the window is delivered after its successor, as a congested link does.
+    late = rows[::2]
+    if rows.size < 2:
+        raise ValueError(f"{fault.label()}: window holds {rows.size} row, a reorder needs at least 2")
+    period = float(np.median(np.diff(columns["t_arrival"]))) if columns["t_arrival"].size > 1 else 0.0
+    columns["t_arrival"][late] = columns["t_arrival"][late] + 1.5 * period
+    return late, {"late_rows": int(late.size)}
+
+
+_TIMING_FAULTS: dict[str, Callable] = {
+    "timestamp_duplicate": _timestamp_duplicate, "clock_offset": _clock_shift, "clock_jump": _clock_shift,
+    "reorder": _reorder,
+}
 
 
 def apply_stream_faults(
@@ -160,12 +195,33 @@ def apply_stream_faults(
     for fault in faults:
         if fault.stream != stream or fault.kind in FILE_KINDS:
             continue
+        if fault.kind == "frame_drop" and stream in CAMERA_STREAMS:
+            continue  # camera frames are dropped before encoding (camera_fault_drops): video and table agree
         rows = _window_rows(t_true, fault)
         if rows.size == 0:
             span = f"[{t_true.min():g}, {t_true.max():g}] s" if n else "no rows"
             raise ValueError(f"{fault.label()} matches no row of {stream} (true times span {span})")
-        if fault.kind == "timestamp_duplicate":
-            changed, effect = _timestamp_duplicate(out, rows, fault)
+        if fault.kind == "frame_drop":
+            # The samples never reach the recorder: rows go, seq keeps its gap. Later faults see the
+            # table as written, so their windows are matched on the surviving rows.
+            keep = np.ones(t_true.shape[0], bool)
+            keep[rows] = False
+            if not keep.any():
+                raise ValueError(f"{fault.label()} would drop every row of {stream}; use missing_modality")
+            first_seq, last_seq = int(out["seq"][rows[0]]), int(out["seq"][rows[-1]])
+            changed, effect = rows, {"seq_dropped": [first_seq, last_seq]}
+            record_t = t_true[rows]
+            out = {name: arr[keep] for name, arr in out.items()}
+            t_true = t_true[keep]
+            records.append(InjectionRecord(
+                episode_uuid=episode_uuid, kind=fault.kind, stream=stream, field=None,
+                first_row=int(changed[0]), last_row=int(changed[-1]),
+                t_start_s=float(record_t[0]), t_end_s=float(record_t[-1]),
+                params={**fault.params(), "rows": int(changed.size), **effect},
+            ))
+            continue
+        if fault.kind in _TIMING_FAULTS:
+            changed, effect = _TIMING_FAULTS[fault.kind](out, rows, fault)
         else:
             if fault.field not in out:
                 raise ValueError(f"{fault.label()}: {stream} has no column {fault.field!r}")
@@ -177,6 +233,34 @@ def apply_stream_faults(
             params={**fault.params(), "rows": int(changed.size), **effect},
         ))
     return out, records
+
+
+def camera_fault_drops(faults: list[FaultSpec], stream: str, t_mid: np.ndarray,
+                       episode_uuid: str) -> tuple[np.ndarray, list[InjectionRecord]]:
+    """Rendered frames of a camera that frame_drop faults keep from the recorder, and their records.
+
+    Rows here are rendered-frame indices, which are the recorded ``seq`` of a camera stream.
+    """
+    _single_episode(faults)
+    t_mid = np.asarray(t_mid, dtype=np.float64)
+    dropped = np.zeros(t_mid.shape[0], bool)
+    records = []
+    for fault in faults:
+        if fault.kind != "frame_drop" or fault.stream != stream:
+            continue
+        rows = _window_rows(t_mid, fault)
+        if rows.size == 0:
+            raise ValueError(f"{fault.label()} matches no frame of {stream}")
+        dropped[rows] = True
+        records.append(InjectionRecord(
+            episode_uuid=episode_uuid, kind=fault.kind, stream=stream, field=None,
+            first_row=int(rows[0]), last_row=int(rows[-1]), t_start_s=float(t_mid[rows[0]]),
+            t_end_s=float(t_mid[rows[-1]]),
+            params={**fault.params(), "rows": int(rows.size), "seq_dropped": [int(rows[0]), int(rows[-1])]},
+        ))
+    if dropped.all():
+        raise ValueError(f"frame_drop faults would drop every frame of {stream}; use missing_modality")
+    return dropped, records
 
 
 def dropped_streams(faults: list[FaultSpec]) -> set[str]:

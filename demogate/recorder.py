@@ -17,6 +17,7 @@ import numpy as np
 from demogate.clocks import host_to_domain
 from demogate.faults import (
     apply_stream_faults,
+    camera_fault_drops,
     dropped_streams,
     missing_modality_records,
     truncate_video,
@@ -222,6 +223,9 @@ def record_episode(sim, ctx: EpisodeContext, out_dir: Path, encode=encode_video)
     for name in CAMERAS:
         t_mid, images = sim.cameras[name]
         keep = camera_keep_mask(rng, len(t_mid), regime)
+        fault_dropped, drop_records = camera_fault_drops(ctx.faults, f"camera.{name}", t_mid, ctx.episode_uuid)
+        keep &= ~fault_dropped
+        injections.extend(drop_records)
         kept = np.flatnonzero(keep)
         # A duplicate delivery hands the same frame (same seq, same exposure) to the recorder twice.
         duplicated = rng.random(len(kept)) < regime.duplicate_probability

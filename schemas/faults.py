@@ -25,11 +25,17 @@ from schemas.streams import CAMERAS, expected_streams
 FAULT_LOG_SCHEMA = "demogate.fault_log/1"
 
 FaultKind = Literal[
-    "nan", "inf", "unit_error", "sign_flip", "channel_permutation", "teleport", "frozen",
-    "timestamp_duplicate", "truncated_video", "missing_modality",
+    "nan", "inf", "unit_error", "sign_flip", "channel_permutation", "teleport", "velocity_spike", "frozen",
+    "timestamp_duplicate", "clock_offset", "clock_jump", "frame_drop", "reorder",
+    "truncated_video", "missing_modality",
 ]
 # Kinds that rewrite one value column of a stream table.
-VALUE_KINDS = frozenset({"nan", "inf", "unit_error", "sign_flip", "channel_permutation", "teleport", "frozen"})
+VALUE_KINDS = frozenset({"nan", "inf", "unit_error", "sign_flip", "channel_permutation", "teleport",
+                         "velocity_spike", "frozen"})
+# Kinds that rewrite a stream's timing (stamps, arrival order, which rows exist), not its values.
+TIMING_KINDS = frozenset({"timestamp_duplicate", "clock_offset", "clock_jump", "frame_drop", "reorder"})
+# Timing kinds that need a bounded window: unbounded, a drop is a missing modality and a reorder a delay.
+WINDOWED_KINDS = frozenset({"timestamp_duplicate", "frame_drop", "reorder"})
 # Kinds that only make sense on a float column: the others would change its dtype or mean nothing.
 FLOAT_KINDS = VALUE_KINDS - {"frozen"}
 # Kinds that act on a whole camera file rather than on rows, so they have no onset or window.
@@ -58,9 +64,10 @@ FIXED_WIDTH: dict[tuple[str, str], int] = {
 # Which knobs each kind reads; "required" ones must be set, "optional" ones may be.
 _KNOBS: dict[str, dict[str, tuple[str, ...]]] = {
     "scale": {"required": ("unit_error",), "optional": ()},
-    "channel": {"required": ("sign_flip", "teleport"), "optional": ("nan", "inf", "unit_error")},
+    "channel": {"required": ("sign_flip", "teleport", "velocity_spike"), "optional": ("nan", "inf", "unit_error")},
     "channels": {"required": ("channel_permutation",), "optional": ()},
-    "offset": {"required": ("teleport",), "optional": ()},
+    "offset": {"required": ("teleport", "velocity_spike"), "optional": ()},
+    "shift_s": {"required": ("clock_offset", "clock_jump"), "optional": ()},
     "keep_fraction": {"required": ("truncated_video",), "optional": ()},
 }
 
@@ -104,6 +111,9 @@ class FaultSpec(StrictModel):
                                  description="teleport jump added to one channel, in the field's unit")
     keep_fraction: float | None = Field(default=None, validate_default=True,
                                         description="truncated_video: fraction of the file's bytes kept")
+    shift_s: float | None = Field(default=None, validate_default=True,
+                                  description="clock_offset / clock_jump: seconds added to the stamps, "
+                                              "e.g. 0.333 for seed 002's encoder delay")
 
     @field_validator("stream")
     @classmethod
@@ -123,7 +133,7 @@ class FaultSpec(StrictModel):
             return v
         if kind not in VALUE_KINDS:
             if v is not None:
-                # timestamp_duplicate always targets t_event; the file kinds target the whole video.
+                # Timing kinds act on the time columns and row set; the file kinds on the whole video.
                 raise ValueError(f"field must be omitted for kind {kind!r}, got {v!r}")
             return v
         if v is None:
@@ -132,7 +142,7 @@ class FaultSpec(StrictModel):
             return v
         columns = STREAM_COLUMNS[stream]
         if v in TIME_COLUMNS:
-            raise ValueError(f"field {v!r} is a time column; use kind 'timestamp_duplicate' for clock faults")
+            raise ValueError(f"field {v!r} is a time column; use a timing kind ({', '.join(sorted(TIMING_KINDS))})")
         if v not in columns:
             raise ValueError(f"stream {stream!r} has no column {v!r}; value columns: {', '.join(columns)}")
         if kind in FLOAT_KINDS and columns[v].dtype != "float64":
@@ -153,6 +163,16 @@ class FaultSpec(StrictModel):
         kind = info.data.get("kind")
         if kind in FILE_KINDS and v is not None:
             raise ValueError(f"kind {kind!r} acts on the whole file; duration_s must be omitted")
+        return v
+
+    @field_validator("duration_s")
+    @classmethod
+    def _windows_fit_the_kind(cls, v: float | None, info: ValidationInfo) -> float | None:
+        kind = info.data.get("kind")
+        if kind in WINDOWED_KINDS and v is None:
+            raise ValueError(f"kind {kind!r} needs a bounded window; set duration_s")
+        if kind == "clock_jump" and v is not None:
+            raise ValueError("a clock_jump is a step that persists; duration_s must be omitted")
         return v
 
     @field_validator("scale")
@@ -198,6 +218,14 @@ class FaultSpec(StrictModel):
         if _knob_applies("offset", v, info):
             if not math.isfinite(v) or v == 0.0:
                 raise ValueError(f"offset must be finite and non-zero, got {v}")
+        return v
+
+    @field_validator("shift_s")
+    @classmethod
+    def _shift_range(cls, v: float | None, info: ValidationInfo) -> float | None:
+        if _knob_applies("shift_s", v, info):
+            if not math.isfinite(v) or v == 0.0 or abs(v) > 60.0:
+                raise ValueError(f"shift_s must be finite, non-zero and within 60 s, got {v}")
         return v
 
     @field_validator("keep_fraction")

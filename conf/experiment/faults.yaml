@@ -1,10 +1,10 @@
 # @package _global_
-# One injected defect per class, each on its own episode of the default plan (seed 002: >50 mm
-# teleports and a constant encoder delay; seed 003: a permuted 6D/quaternion flatten order).
+# One injected defect per class, each on its own episode of the plan (seed 002: >50 mm teleports and a
+# constant ~333 ms encoder delay; seed 003: a permuted 6D/quaternion flatten order). Three episodes per
+# cell give 18 episodes: 15 carry one fault each, the last three stay clean as the quiet case.
 # What was injected where is written to data/capture_truth/<episode>.json ("injections").
-# Ingest refuses several of these outright (non-finite values, out-of-range units, a truncated
-# video): that refusal is the expected outcome of this study today.
 capture:
+  episodes_per_cell: 3
   faults:
     - {kind: teleport, episode: 0, stream: joint_state, field: position, channel: 0, offset: 0.3, at_s: 6.0}
     - {kind: unit_error, episode: 1, stream: joint_state, field: position, scale: 57.29578, at_s: 4.0, duration_s: 1.0}
@@ -14,3 +14,10 @@ capture:
     - {kind: nan, episode: 5, stream: force, field: wrench, at_s: 7.0, duration_s: 0.2}
     - {kind: timestamp_duplicate, episode: 6, stream: joint_state, at_s: 8.0, duration_s: 0.1}
     - {kind: missing_modality, episode: 7, stream: camera.scene}
+    - {kind: clock_offset, episode: 8, stream: camera.scene, shift_s: 0.333}
+    - {kind: clock_jump, episode: 9, stream: joint_state, at_s: 6.0, shift_s: 0.25}
+    - {kind: frame_drop, episode: 10, stream: camera.wrist, at_s: 4.0, duration_s: 0.6}
+    - {kind: reorder, episode: 11, stream: action.sent, at_s: 3.0, duration_s: 0.5}
+    - {kind: velocity_spike, episode: 12, stream: joint_state, field: position, channel: 1, offset: 0.2, at_s: 5.0, duration_s: 1.0}
+    - {kind: inf, episode: 13, stream: action.sent, field: gripper_target, at_s: 2.0, duration_s: 0.1}
+    - {kind: truncated_video, episode: 14, stream: camera.wrist, keep_fraction: 0.6}

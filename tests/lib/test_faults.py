@@ -10,6 +10,7 @@ from pydantic import ValidationError
 
 from demogate.faults import (
     apply_stream_faults,
+    camera_fault_drops,
     dropped_streams,
     faults_for_episode,
     missing_modality_records,
@@ -215,6 +216,80 @@ def test_timestamp_duplicate_sticks_t_event_only():
     assert rec.params["t_event_held"] == cols["t_event"][20]
 
 
+def test_velocity_spike_steps_and_stays_offset_through_the_window():
+    cols = _mapped()
+    out, [rec] = _apply("action.mapped", cols, [_spec(kind="velocity_spike", stream="action.mapped",
+                                                      field="tcp_pos", channel=0, offset=0.08)])
+    _assert_only(cols, out, "tcp_pos", _rows_mask((N, 3), ROWS, 0))
+    step = np.diff(out["tcp_pos"][:, 0] - cols["tcp_pos"][:, 0])
+    # One impossible step in, one back out at the window's end, none inside: unlike a single-sample teleport.
+    assert np.flatnonzero(np.abs(step) > 1e-12).tolist() == [19, 49]
+    _check_record(rec, "velocity_spike", "action.mapped", "tcp_pos", 20, 49)
+
+
+def test_clock_offset_shifts_event_stamps_only():
+    cols = _mapped()
+    out, [rec] = _apply("action.mapped", cols, [FaultSpec(kind="clock_offset", episode=0, stream="action.mapped",
+                                                          shift_s=0.333)])
+    _assert_only(cols, out, "t_event", _rows_mask((N,), np.arange(N)))
+    np.testing.assert_allclose(out["t_event"] - cols["t_event"], 0.333)
+    assert (rec.kind, rec.first_row, rec.last_row, rec.params["shift_s"]) == ("clock_offset", 0, N - 1, 0.333)
+
+
+def test_clock_jump_is_a_step_from_its_onset():
+    cols = _mapped()
+    out, [rec] = _apply("action.mapped", cols, [FaultSpec(kind="clock_jump", episode=0, stream="action.mapped",
+                                                          at_s=AT, shift_s=-0.25)])
+    shift = out["t_event"] - cols["t_event"]
+    assert np.all(shift[:20] == 0) and np.allclose(shift[20:], -0.25)
+    np.testing.assert_array_equal(out["seq"], cols["seq"])  # nothing lost: a jump is not a drop
+    _check_record(rec, "clock_jump", "action.mapped", None, 20, N - 1)
+
+
+def test_frame_drop_removes_rows_and_leaves_a_seq_gap():
+    cols = _mapped()
+    out, [rec] = _apply("action.mapped", cols, [_spec(kind="frame_drop", stream="action.mapped")])
+    assert len(out["seq"]) == N - len(ROWS)
+    assert np.flatnonzero(np.diff(out["seq"]) > 1).tolist() == [19]
+    np.testing.assert_array_equal(out["tcp_pos"], np.delete(cols["tcp_pos"], ROWS, axis=0))
+    assert rec.params["seq_dropped"] == [20, 49]
+
+
+def test_later_faults_follow_the_rows_a_drop_left():
+    cols = _mapped()
+    out, recs = _apply("action.mapped", cols, [
+        _spec(kind="frame_drop", stream="action.mapped"),
+        FaultSpec(kind="nan", episode=0, stream="action.mapped", field="gripper_target", at_s=0.895)])
+    assert np.isnan(out["gripper_target"][-10:]).all() and not np.isnan(out["gripper_target"][:-10]).any()
+    assert len(recs) == 2
+
+
+def test_reorder_delivers_every_other_sample_late():
+    cols = _mapped()
+    out, [rec] = _apply("action.mapped", cols, [_spec(kind="reorder", stream="action.mapped")])
+    _assert_only(cols, out, "t_arrival", _rows_mask((N,), ROWS[::2]))
+    arrival_order = np.argsort(out["t_arrival"], kind="stable")
+    assert not np.array_equal(arrival_order, np.arange(N))
+    np.testing.assert_array_equal(out["t_event"], cols["t_event"])
+
+
+def test_camera_frame_drops_happen_before_encoding():
+    t_mid = np.arange(40) / 20.0
+    dropped, [rec] = camera_fault_drops([_spec(kind="frame_drop", stream="camera.wrist", at_s=0.49, duration_s=0.5)],
+                                        "camera.wrist", t_mid, UUID)
+    assert np.flatnonzero(dropped).tolist() == list(range(10, 20)) and rec.params["seq_dropped"] == [10, 19]
+    # The table-level injector leaves camera drops alone, so video frames and table rows stay in step.
+    cols = {**_base(40, "camera_wrist"), "frame_index": np.arange(40, dtype=np.int64), "exposure_s": np.full(40, 0.008)}
+    out, recs = _apply("camera.wrist", cols, [_spec(kind="frame_drop", stream="camera.wrist")])
+    assert recs == [] and len(out["seq"]) == 40
+
+
+def test_a_drop_of_everything_is_refused():
+    with pytest.raises(ValueError, match="missing_modality"):
+        _apply("action.mapped", _mapped(), [FaultSpec(kind="frame_drop", episode=0, stream="action.mapped",
+                                                      duration_s=5.0)])
+
+
 def test_open_ended_window_runs_to_the_end():
     cols = _mapped()
     out, [rec] = _apply("action.mapped", cols, [FaultSpec(kind="nan", episode=0, stream="action.mapped",
@@ -338,6 +413,12 @@ def _error_locs(exc: pytest.ExceptionInfo) -> list[tuple]:
     (dict(kind="nan", stream="force", field="wrench", duration_s=0.0), "duration_s", "greater than"),
     (dict(kind="nan", stream="force", field="wrench", episode=-1), "episode", "greater than or equal"),
     (dict(kind="stuck", stream="force", field="wrench"), "kind", "Input should be"),
+    (dict(kind="clock_offset", stream="joint_state"), "shift_s", "required"),
+    (dict(kind="clock_offset", stream="joint_state", shift_s=0.0), "shift_s", "non-zero"),
+    (dict(kind="clock_jump", stream="joint_state", shift_s=0.1, duration_s=1.0), "duration_s", "persists"),
+    (dict(kind="frame_drop", stream="joint_state"), "duration_s", "bounded window"),
+    (dict(kind="reorder", stream="joint_state", field="position", duration_s=1.0), "field", "omitted"),
+    (dict(kind="velocity_spike", stream="joint_state", field="position", channel=0), "offset", "required"),
     (dict(kind="nan", stream="force", field="wrench", sclae=3.0), "sclae", "Extra inputs"),
 ])
 def test_invalid_spec_names_the_key(kw, key, message):

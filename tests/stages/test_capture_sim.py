@@ -206,6 +206,45 @@ def test_injected_faults_land_in_the_raw_record_and_in_the_ground_truth(tmp_path
         probe_video(episode / "camera.wrist.mp4")
 
 
+def test_timing_faults_land_in_a_recorded_episode(tmp_path):
+    """Clock offset and jump, drops and reordering: each changes the raw record where its truth says."""
+    from stages.capture_sim import plan_episodes, simulate_and_record
+
+    faults = [
+        {"kind": "clock_offset", "episode": 0, "stream": "camera.scene", "shift_s": 0.333},
+        {"kind": "clock_jump", "episode": 0, "stream": "joint_state", "at_s": 6.0, "shift_s": 0.25},
+        {"kind": "frame_drop", "episode": 0, "stream": "camera.wrist", "at_s": 4.0, "duration_s": 0.6},
+        {"kind": "reorder", "episode": 0, "stream": "action.sent", "at_s": 3.0, "duration_s": 0.5},
+    ]
+    (tmp_path / "clean").mkdir()
+    clean_cfg = load_params(CaptureParams, _capture_params(tmp_path / "clean", lambda p: None))
+    cfg = load_params(CaptureParams, _capture_params(tmp_path, lambda p: p["capture"].update(faults=faults)))
+    item = plan_episodes(cfg)[0]
+    truth = simulate_and_record(cfg, item, 100.0, tmp_path / "capture")
+    simulate_and_record(clean_cfg, item, 100.0, tmp_path / "clean_capture")
+    faulty, clean = (root / "episodes" / item["uuid"] for root in (tmp_path / "capture", tmp_path / "clean_capture"))
+    injected = {i["kind"]: i for i in truth["injections"]}
+    assert set(injected) == {f["kind"] for f in faults}
+
+    def col(root, stream, name):
+        return column_array(read_table(root / f"{stream}.parquet"), name)
+
+    # Frame drops are random per run of the link model, so compare the frames both runs delivered, by seq.
+    seq_f, seq_c = col(faulty, "camera.scene", "seq"), col(clean, "camera.scene", "seq")
+    both, i_f, i_c = np.intersect1d(seq_f, seq_c, return_indices=True)
+    assert len(both) > 100
+    np.testing.assert_allclose(col(faulty, "camera.scene", "t_event")[i_f] - col(clean, "camera.scene", "t_event")[i_c],
+                               0.333)
+    jump = col(faulty, "joint_state", "t_event") - col(clean, "joint_state", "t_event")
+    first = injected["clock_jump"]["first_row"]
+    assert np.all(jump[:first] == 0) and np.allclose(jump[first:], 0.25)
+    lost = set(col(clean, "camera.wrist", "seq").tolist()) - set(col(faulty, "camera.wrist", "seq").tolist())
+    assert set(range(injected["frame_drop"]["first_row"], injected["frame_drop"]["last_row"] + 1)) <= lost
+    assert probe_video(faulty / "camera.wrist.mp4")[0] == len(col(faulty, "camera.wrist", "seq"))
+    assert np.any(np.diff(col(faulty, "action.sent", "t_arrival")) < 0)
+    assert np.all(np.diff(col(clean, "action.sent", "t_arrival")) > 0)
+
+
 @pytest.mark.parametrize("robot", sorted(p.stem for p in (ROOT / "conf/robot").glob("*.yaml")))
 def test_every_robot_config_records_an_episode_that_validates(tmp_path, robot):
     from demogate.validate import validate_episode
