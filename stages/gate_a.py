@@ -16,6 +16,7 @@ import numpy as np
 
 from demogate.gatekit import Findings, write_gate
 from demogate.io import read_model
+from demogate.parity import GOLDEN_VERSION, compare_to_dump, load_dump, run_processors
 from demogate.qa_params import QAConfig
 from demogate.rawstore import RawStore
 from demogate.sim import mapper
@@ -31,7 +32,6 @@ STORE = Path("data/raw_store")
 REGISTRY = Path("data/calibration/registry.json")
 REPORT = Path("reports/gates/gate_a.json")
 SUMMARY = Path("summaries/gate_a.json")
-GOLDEN_VERSION = "gate_a.golden/1"
 
 # Frozen expectation of the device -> base correspondence table: device axis -> (base axis, sign).
 DEVICE_TO_BASE = {0: (1, -1.0), 1: (0, 1.0), 2: (2, 1.0)}
@@ -95,6 +95,24 @@ def golden_checks(robot: RobotConfig, findings: Findings) -> None:
                        code=result.rejection_code, delta=float(result.projection_delta[0]))
 
 
+def parity_checks(robot: RobotConfig, findings: Findings, processors=None, dump_file: Path | None = None) -> dict:
+    """Element-wise positional parity of every processor against the frozen dump of this robot.
+
+    ``processors`` replaces the production table (tests feed a processor with a permuted output order).
+    Returns the log entry of this comparison: versions and per-processor result.
+    """
+    dump = load_dump(robot.name, dump_file)
+    current = run_processors(robot.name, processors)
+    log = {"golden_version": dump["golden_version"], "dump_mapper_version": dump["mapper_version"],
+           "mapper_version": mapper.MAPPER_VERSION, "robot": robot.name, "results": {}}
+    for name, result in compare_to_dump(dump, current).items():
+        findings.check(f"parity.{name}", result.passed, result.detail, max_abs_error=result.max_abs_error,
+                       first_mismatch=str(result.first_mismatch) if result.first_mismatch else "none")
+        log["results"][name] = {"passed": result.passed, "max_abs_error": result.max_abs_error,
+                                "first_mismatch": list(result.first_mismatch) if result.first_mismatch else None}
+    return log
+
+
 def gate_a(store_root: Path, registry_file: Path, robot: RobotConfig, qa: QAConfig):
     store = RawStore(store_root)
     registry = read_model(registry_file, CalibrationRegistry)
@@ -102,8 +120,10 @@ def gate_a(store_root: Path, registry_file: Path, robot: RobotConfig, qa: QAConf
     links = {link.episode_uuid: link.epochs for link in registry.links}
     findings = Findings(store.episode_uuids)
     dictionary = []
+    first_record = None
     for uuid in store.episode_uuids:
         record = store.record(uuid)
+        first_record = first_record or record
         expected = contract_streams(record)
         for spec in record.streams:
             if spec.columns != expected[spec.name].columns or spec.clock_domain != expected[spec.name].clock_domain:
@@ -120,8 +140,13 @@ def gate_a(store_root: Path, registry_file: Path, robot: RobotConfig, qa: QAConf
             dictionary = [{"stream": s.name, "column": c, "unit": col.unit, "frame": col.frame or "", "width": col.width,
                            "clock": s.clock_domain} for s in record.streams for c, col in s.columns.items()]
     golden_checks(robot, findings)
+    parity_log = parity_checks(robot, findings)
+    clock_map = [{"domain": c.name, "offset_s": c.offset_s, "uncertainty_s": c.offset_uncertainty_s,
+                  "source": c.source, "streams": [s.name for s in first_record.streams if s.clock_domain == c.name]}
+                 for c in first_record.clock_domains] if first_record else []
     return findings.report("A", f"Interface contract ({GOLDEN_VERSION})",
-                           {"owner_rate_deadline_failure": OWNER_MATRIX, "action_dictionary": dictionary},
+                           {"owner_rate_deadline_failure": OWNER_MATRIX, "action_dictionary": dictionary,
+                            "clock_domain_map": clock_map, "golden_parity_log": [parity_log]},
                            must_pass=True)
 
 
