@@ -208,6 +208,11 @@ qa:
   max_joint_speed_rad_s: 3.0
   max_tracking_error_rad: 0.25
   max_command_gap_ms: 100.0
+  mapping_replay_tol_mm: 0.01
+  mapping_replay_tol_deg: 0.01
+  mapping_replay_settle_s: 0.5
+  ik_consistency_tol_mm: 1.0
+  ik_consistency_tol_deg: 0.5
 split:
   seed: 13
   splits:

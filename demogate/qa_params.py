@@ -15,3 +15,8 @@ class QAConfig(StrictModel):
     max_joint_speed_rad_s: float = Field(gt=0)
     max_tracking_error_rad: float = Field(gt=0)
     max_command_gap_ms: float = Field(gt=0)
+    mapping_replay_tol_mm: float = Field(gt=0)
+    mapping_replay_tol_deg: float = Field(gt=0)
+    mapping_replay_settle_s: float = Field(ge=0)
+    ik_consistency_tol_mm: float = Field(gt=0)
+    ik_consistency_tol_deg: float = Field(gt=0)

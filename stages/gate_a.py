@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from demogate.gatekit import Findings, write_gate
-from demogate.io import read_model
+from demogate.io import column_array, read_model, read_table
+from demogate.mapping_replay import ik_consistency, replay_mapping
 from demogate.parity import GOLDEN_VERSION, compare_to_dump, load_dump, run_processors
 from demogate.qa_params import QAConfig
 from demogate.rawstore import RawStore
@@ -113,6 +114,52 @@ def parity_checks(robot: RobotConfig, findings: Findings, processors=None, dump_
     return log
 
 
+def _first_deliveries(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    order = np.argsort(columns["seq"], kind="stable")
+    seq = columns["seq"][order]
+    first = np.ones(len(seq), bool)
+    first[1:] = seq[1:] != seq[:-1]
+    return {k: v[order][first] for k, v in columns.items()}
+
+
+def mapping_checks(store: RawStore, uuid: str, record, fk: ForwardKinematics, mapper_: "mapper.Mapper",
+                   qa: QAConfig, findings: Findings) -> dict:
+    """This episode's device samples replayed through the mapper, and its IK solutions through FK."""
+    def load(stream, cols):
+        path = store.path(uuid, record.stream(stream).file)
+        table = read_table(path)
+        return _first_deliveries({c: column_array(table, c, path) for c in cols})
+
+    device = load("teleop.raw", ("seq", "axes", "buttons", "clutch", "mode", "tracking_confidence"))
+    mapped = load("action.mapped", ("seq", "t_event", "raw_seq", "tcp_pos", "tcp_quat", "joint_target",
+                                    "gripper_target"))
+    sent = load("action.sent", ("mapped_seq", "owner", "seq"))
+    owner_of = dict(zip(sent["mapped_seq"].tolist(), sent["owner"].tolist()))
+    owner = np.array([owner_of.get(int(s), "unsent") for s in mapped["seq"]], dtype=object)
+    if record.mapper_version != mapper.MAPPER_VERSION:
+        findings.flag(uuid, Verdict.QUARANTINE, "mapper_version_unknown",
+                      f"recorded with {record.mapper_version}; this build replays {mapper.MAPPER_VERSION}")
+        return {"episode": uuid[:8], "mapper": record.mapper_version, "replayed": False}
+    mapper_.device_dt = 1.0 / record.stream("teleop.raw").nominal_rate_hz
+    replay = replay_mapping(mapper_, device, mapped, owner, qa.mapping_replay_settle_s,
+                            qa.mapping_replay_tol_mm * 1e-3, np.deg2rad(qa.mapping_replay_tol_deg), 1e-6)
+    if not replay.passed(qa.mapping_replay_tol_mm * 1e-3, np.deg2rad(qa.mapping_replay_tol_deg), 1e-6):
+        findings.flag(uuid, Verdict.REJECT, "mapping_mismatch",
+                      f"teleop.raw replayed through {mapper.MAPPER_VERSION} departs from action.mapped from row "
+                      f"{replay.first_bad_row}: {replay.max_position_error_m * 1e3:.3f} mm, "
+                      f"{np.rad2deg(replay.max_rotation_error_rad):.3f} deg, gripper {replay.max_gripper_error:.3f}")
+    ik = ik_consistency(fk, mapped, owner, qa.ik_consistency_tol_mm * 1e-3, np.deg2rad(qa.ik_consistency_tol_deg))
+    if ik.first_bad_row is not None:
+        findings.flag(uuid, Verdict.REJECT, "ik_target_mismatch",
+                      f"FK of action.mapped.joint_target departs from its tcp target from row {ik.first_bad_row}: "
+                      f"{ik.max_position_error_m * 1e3:.2f} mm, {np.rad2deg(ik.max_rotation_error_rad):.2f} deg")
+    return {"episode": uuid[:8], "rows replayed": replay.rows_compared,
+            "replay max mm": round(replay.max_position_error_m * 1e3, 6),
+            "replay max deg": round(float(np.rad2deg(replay.max_rotation_error_rad)), 6),
+            "IK max mm": round(ik.max_position_error_m * 1e3, 3),
+            "IK max deg": round(float(np.rad2deg(ik.max_rotation_error_rad)), 3)}
+
+
 def gate_a(store_root: Path, registry_file: Path, robot: RobotConfig, qa: QAConfig):
     store = RawStore(store_root)
     registry = read_model(registry_file, CalibrationRegistry)
@@ -121,9 +168,13 @@ def gate_a(store_root: Path, registry_file: Path, robot: RobotConfig, qa: QAConf
     findings = Findings(store.episode_uuids)
     dictionary = []
     first_record = None
+    fk = ForwardKinematics(robot.name)
+    replayer = mapper.Mapper(fk.cell)
+    mapping_rows = []
     for uuid in store.episode_uuids:
         record = store.record(uuid)
         first_record = first_record or record
+        mapping_rows.append(mapping_checks(store, uuid, record, fk, replayer, qa, findings))
         expected = contract_streams(record)
         for spec in record.streams:
             if spec.columns != expected[spec.name].columns or spec.clock_domain != expected[spec.name].clock_domain:
@@ -146,7 +197,8 @@ def gate_a(store_root: Path, registry_file: Path, robot: RobotConfig, qa: QAConf
                  for c in first_record.clock_domains] if first_record else []
     return findings.report("A", f"Interface contract ({GOLDEN_VERSION})",
                            {"owner_rate_deadline_failure": OWNER_MATRIX, "action_dictionary": dictionary,
-                            "clock_domain_map": clock_map, "golden_parity_log": [parity_log]},
+                            "clock_domain_map": clock_map, "golden_parity_log": [parity_log],
+                            "mapping_replay": mapping_rows},
                            must_pass=True)
 
 

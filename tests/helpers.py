@@ -63,3 +63,15 @@ def snapshot(paths: list[Path]) -> dict[str, bytes]:
         for f in files:
             out[str(f)] = f.read_bytes()
     return out
+
+
+def edited_params(tmp_path: Path, edit) -> Path:
+    """The committed params.yaml with one edit, written into ``tmp_path``: what load_params reads."""
+    import yaml
+
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    edit(params)
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(params))
+    return path

@@ -6,3 +6,8 @@ teleport_mm: 50.0
 max_joint_speed_rad_s: 3.0
 max_tracking_error_rad: 0.25
 max_command_gap_ms: 100.0
+mapping_replay_tol_mm: 0.01        # device replay through the mapper vs action.mapped (clean: ~1e-7 mm)
+mapping_replay_tol_deg: 0.01
+mapping_replay_settle_s: 0.5       # rows right after a mapper restart are not compared
+ik_consistency_tol_mm: 1.0         # FK(action.mapped.joint_target) vs its target (IK stops at 0.2 mm / 0.11 deg)
+ik_consistency_tol_deg: 0.5

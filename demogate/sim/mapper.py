@@ -244,6 +244,22 @@ class Mapper:
         self._mode: str | None = None
         self._alpha = lowpass_alpha(self.spec.filter_cutoff_hz, self.device_dt)
 
+    def start_from(self, tcp_pos_base, tcp_rot_base, gripper: float = 0.0) -> None:
+        """Restart filter, anchor and gripper ramp at a recorded target, leaving the IK state alone.
+
+        For replaying recorded device samples through this mapper (gate A): the replay needs the
+        state a recording implies, not a simulated robot configuration.
+        """
+        self.raw_pos = np.asarray(tcp_pos_base, float).copy()
+        self.raw_rot = np.asarray(tcp_rot_base, float).copy()
+        self.filt_pos = self.raw_pos.copy()
+        self.filt_rot = self.raw_rot.copy()
+        self.gripper = float(gripper)
+        self._grip_cmd = float(gripper)
+        self._anchor = None
+        self._mode = None
+        self._alpha = lowpass_alpha(self.spec.filter_cutoff_hz, self.device_dt)
+
     def ingest(self, axes, buttons: int, clutch: bool, mode: str, tracking_confidence: float) -> None:
         """Consume one device sample (called at device rate)."""
         axes = np.asarray(axes, float)

@@ -11,7 +11,7 @@ from demogate.io import column_array, read_model, read_table, sha256_file
 from demogate.recorder import CameraRegime, camera_keep_mask
 from demogate.stage import load_params
 from stages.capture_sim import CaptureParams
-from tests.helpers import ROOT, copy_project, run_stage
+from tests.helpers import ROOT, copy_project, edited_params, run_stage
 from demogate.video import probe_video
 from schemas.raw import EpisodeRecord, SessionRecord
 from schemas.streams import expected_streams
@@ -67,15 +67,6 @@ def test_ground_truth_is_kept_apart(tiny_project):
     assert len(poses["t"]) == len(poses["peg_pos_world"]) > 10 and np.all(np.diff(poses["t"]) > 0)
 
 
-def _capture_params(tmp_path, edit) -> Path:
-    """The committed params.yaml with one edit, written beside the test: what load_params reads."""
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
-    edit(params)
-    path = tmp_path / "params.yaml"
-    path.write_text(yaml.safe_dump(params))
-    return path
-
-
 REGIMES = {"healthy": (0.026, 0.25), "congested": (0.27, 0.95)}
 
 
@@ -102,7 +93,7 @@ def test_camera_regimes_reproduce_the_measured_link_statistics(name):
     (lambda p: p["capture"]["camera_regime"].update(decode_ms=-1.0), "capture.camera_regime.decode_ms"),
 ])
 def test_impossible_configs_are_refused_naming_the_key(tmp_path, edit, key):
-    path = _capture_params(tmp_path, edit)
+    path = edited_params(tmp_path, edit)
     with pytest.raises(InputError) as err:
         load_params(CaptureParams, path)
     assert key in str(err.value)
@@ -157,7 +148,7 @@ def test_scripted_incidents_are_recorded_and_validate(tmp_path, scenario, expect
     from demogate.validate import validate_episode
     from stages.capture_sim import plan_episodes, simulate_and_record
 
-    cfg = load_params(CaptureParams, _capture_params(
+    cfg = load_params(CaptureParams, edited_params(
         tmp_path, lambda p: p["capture"].update(scenarios=[{"episode": 0, **scenario}])))
     item = plan_episodes(cfg)[0]
     truth = simulate_and_record(cfg, item, 100.0, tmp_path / "capture")
@@ -189,7 +180,7 @@ def test_injected_faults_land_in_the_raw_record_and_in_the_ground_truth(tmp_path
         {"kind": "missing_modality", "episode": 0, "stream": "camera.scene"},
         {"kind": "sign_flip", "episode": 1, "stream": "teleop.raw", "field": "axes", "channel": 0, "at_s": 1.0},
     ]
-    cfg = load_params(CaptureParams, _capture_params(tmp_path, lambda p: p["capture"].update(faults=faults)))
+    cfg = load_params(CaptureParams, edited_params(tmp_path, lambda p: p["capture"].update(faults=faults)))
     item = plan_episodes(cfg)[0]
     truth = simulate_and_record(cfg, item, 100.0, tmp_path / "capture")
     episode = tmp_path / "capture/episodes" / item["uuid"]
@@ -216,9 +207,8 @@ def test_timing_faults_land_in_a_recorded_episode(tmp_path):
         {"kind": "frame_drop", "episode": 0, "stream": "camera.wrist", "at_s": 4.0, "duration_s": 0.6},
         {"kind": "reorder", "episode": 0, "stream": "action.sent", "at_s": 3.0, "duration_s": 0.5},
     ]
-    (tmp_path / "clean").mkdir()
-    clean_cfg = load_params(CaptureParams, _capture_params(tmp_path / "clean", lambda p: None))
-    cfg = load_params(CaptureParams, _capture_params(tmp_path, lambda p: p["capture"].update(faults=faults)))
+    clean_cfg = load_params(CaptureParams, edited_params(tmp_path / "clean", lambda p: None))
+    cfg = load_params(CaptureParams, edited_params(tmp_path, lambda p: p["capture"].update(faults=faults)))
     item = plan_episodes(cfg)[0]
     truth = simulate_and_record(cfg, item, 100.0, tmp_path / "capture")
     simulate_and_record(clean_cfg, item, 100.0, tmp_path / "clean_capture")
@@ -251,7 +241,7 @@ def test_every_robot_config_records_an_episode_that_validates(tmp_path, robot):
     from stages.capture_sim import plan_episodes, simulate_and_record
 
     robot_cfg = yaml.safe_load((ROOT / f"conf/robot/{robot}.yaml").read_text())
-    cfg = load_params(CaptureParams, _capture_params(tmp_path, lambda p: p.update(robot=robot_cfg)))
+    cfg = load_params(CaptureParams, edited_params(tmp_path, lambda p: p.update(robot=robot_cfg)))
     item = plan_episodes(cfg)[0]
     truth = simulate_and_record(cfg, item, 100.0, tmp_path / "capture")
     record, samples, frames = validate_episode(tmp_path / "capture/episodes" / item["uuid"])

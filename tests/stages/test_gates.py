@@ -44,6 +44,28 @@ def test_gate_a_rejects_an_episode_without_calibration_epoch(project_copy):
     assert verdict.verdict == Verdict.REJECT and verdict.reasons[0].code == "no_calibration_epoch"
 
 
+def test_gate_a_rejects_a_sign_flipped_device_axis_by_replaying_the_mapper(project_copy):
+    manifest = json.loads((project_copy / "data/raw_store/manifest.json").read_text())
+    entry = manifest["episodes"][0]
+    digest = entry["files"]["teleop.raw.parquet"]
+    path = project_copy / "data/raw_store/objects" / digest[:2] / digest
+    path.chmod(0o644)
+    table = pq.read_table(path)
+    columns = {name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names}
+    axes = np.stack(columns["axes"])
+    axes[len(axes) // 3:, 1] *= -1.0  # the device's y axis reads backwards from a third of the way in
+    columns["axes"] = axes
+    pq.write_table(table_from_columns(columns), path)
+    run_stage(project_copy, "gate_a")
+    report = _report(project_copy, "a")
+    assert report.verdict_of(entry["episode_uuid"]).verdict == Verdict.REJECT
+    assert "mapping_mismatch" in {r.code for r in report.verdict_of(entry["episode_uuid"]).reasons}
+    others = [v for v in report.episodes if v.episode_uuid != entry["episode_uuid"]]
+    assert others and all(v.verdict == Verdict.PASS for v in others)
+    rows = report.tables["mapping_replay"]
+    assert all(r["replay max mm"] < 1e-4 for r in rows if r["episode"] != entry["episode_uuid"][:8])
+
+
 def _edit_stored_record(project, edit):
     """Corrupt the stored copy (a test of the gate, so the store's immutability is bypassed on purpose)."""
     manifest = json.loads((project / "data/raw_store/manifest.json").read_text())
