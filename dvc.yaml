@@ -27,7 +27,8 @@ stages:
     metrics: [{summaries/align.json: {cache: false}}]
   gate_a:
     cmd: python -m stages.gate_a
-    deps: [stages/gate_a.py, demogate/gatekit.py, demogate/sim, schemas, data/raw_store, data/calibration]
+    deps: [stages/gate_a.py, demogate/gatekit.py, demogate/parity.py, demogate/golden, demogate/mapping_replay.py,
+           demogate/raw_replay.py, demogate/sim, schemas, data/raw_store, data/calibration]
     params: [robot, qa]
     outs: [{reports/gates/gate_a.json: {cache: false}}]
     metrics: [{summaries/gate_a.json: {cache: false}}]
@@ -45,7 +46,8 @@ stages:
     metrics: [{summaries/gate_c.json: {cache: false}}]
   gate_d:
     cmd: python -m stages.gate_d
-    deps: [stages/gate_d.py, demogate/gatekit.py, demogate/sim, schemas, data/aligned]
+    deps: [stages/gate_d.py, demogate/gatekit.py, demogate/raw_replay.py, demogate/interface_replay.py,
+           demogate/clocks.py, demogate/sim, schemas, data/aligned, data/raw_store]
     params: [robot, qa]
     outs: [{reports/gates/gate_d.json: {cache: false}}]
     metrics: [{summaries/gate_d.json: {cache: false}}]

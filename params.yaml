@@ -213,6 +213,9 @@ qa:
   mapping_replay_settle_s: 0.5
   ik_consistency_tol_mm: 1.0
   ik_consistency_tol_deg: 0.5
+  frozen_min_samples: 5
+  frozen_min_s: 0.3
+  max_command_age_ms: 40.0
 split:
   seed: 13
   splits:

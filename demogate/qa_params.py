@@ -20,3 +20,6 @@ class QAConfig(StrictModel):
     mapping_replay_settle_s: float = Field(ge=0)
     ik_consistency_tol_mm: float = Field(gt=0)
     ik_consistency_tol_deg: float = Field(gt=0)
+    frozen_min_samples: int = Field(ge=2)
+    frozen_min_s: float = Field(gt=0)
+    max_command_age_ms: float = Field(gt=0)

@@ -40,7 +40,7 @@ from schemas.raw import (
 )
 from schemas.streams import CAMERAS, expected_streams
 
-RECORDER_VERSION = "demogate.recorder/1.1.0"
+RECORDER_VERSION = "demogate.recorder/1.2.0"
 EVALUATOR_VERSION = "demogate.insertion_evaluator/1.0.0"
 VIDEO_CODEC = "libx264"
 
@@ -55,6 +55,24 @@ class ClockTruth:
     unmodelled_offset_s: float = 0.0
     jump_at_s: float | None = None
     jump_s: float = 0.0
+
+
+# Sensor noise, 1 sigma, added to measured streams as the recorder receives them. Real joint encoders,
+# torque sensors, gripper width readings and F/T sensors never repeat a reading exactly for long; a
+# stuck driver does, which is what gate D's frozen-stream check relies on.
+SENSOR_NOISE = {
+    ("joint_state", "position"): 1e-5,  # rad
+    ("joint_state", "velocity"): 2e-3,  # rad/s
+    ("joint_state", "effort"): 0.02,  # N*m
+    ("gripper_state", "width"): 2e-5,  # m
+    ("force", "wrench"): (0.05, 0.05, 0.05, 0.002, 0.002, 0.002),  # N x3, N*m x3
+}
+
+
+def _noisy(rng: np.random.Generator, stream: str, field: str, values: np.ndarray) -> np.ndarray:
+    sigma = np.asarray(SENSOR_NOISE[(stream, field)], float)
+    values = np.asarray(values, np.float64)
+    return values + rng.normal(0.0, 1.0, values.shape) * sigma
 
 
 @dataclass(frozen=True)
@@ -206,14 +224,18 @@ def record_episode(sim, ctx: EpisodeContext, out_dir: Path, encode=encode_video)
     js = sim.joint_state
     write_stream("joint_state", js.t, {
         **base(js.t, "controller", "joint_state"),
-        "position": js.position, "velocity": js.velocity, "effort": js.effort,
+        "position": _noisy(rng, "joint_state", "position", js.position),
+        "velocity": _noisy(rng, "joint_state", "velocity", js.velocity),
+        "effort": _noisy(rng, "joint_state", "effort", js.effort),
     })
     gs = sim.gripper_state
     write_stream("gripper_state", gs.t, {
-        **base(gs.t, "gripper", "gripper"), "width": np.asarray(gs.width, np.float64),
+        # A width reading is a distance: noise around a closed gripper folds back, it does not go negative.
+        **base(gs.t, "gripper", "gripper"), "width": np.abs(_noisy(rng, "gripper_state", "width", gs.width)),
     })
     fs = sim.force
-    write_stream("force", fs.t, {**base(fs.t, "ft_sensor", "force"), "wrench": fs.wrench})
+    write_stream("force", fs.t, {**base(fs.t, "ft_sensor", "force"), "wrench": _noisy(rng, "force", "wrench",
+                                                                                       fs.wrench)})
 
     regime = ctx.camera_regime
     cameras = []

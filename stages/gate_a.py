@@ -17,6 +17,7 @@ import numpy as np
 from demogate.gatekit import Findings, write_gate
 from demogate.io import column_array, read_model, read_table
 from demogate.mapping_replay import ik_consistency, replay_mapping
+from demogate.raw_replay import first_deliveries
 from demogate.parity import GOLDEN_VERSION, compare_to_dump, load_dump, run_processors
 from demogate.qa_params import QAConfig
 from demogate.rawstore import RawStore
@@ -114,21 +115,13 @@ def parity_checks(robot: RobotConfig, findings: Findings, processors=None, dump_
     return log
 
 
-def _first_deliveries(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    order = np.argsort(columns["seq"], kind="stable")
-    seq = columns["seq"][order]
-    first = np.ones(len(seq), bool)
-    first[1:] = seq[1:] != seq[:-1]
-    return {k: v[order][first] for k, v in columns.items()}
-
-
 def mapping_checks(store: RawStore, uuid: str, record, fk: ForwardKinematics, mapper_: "mapper.Mapper",
                    qa: QAConfig, findings: Findings) -> dict:
     """This episode's device samples replayed through the mapper, and its IK solutions through FK."""
     def load(stream, cols):
         path = store.path(uuid, record.stream(stream).file)
         table = read_table(path)
-        return _first_deliveries({c: column_array(table, c, path) for c in cols})
+        return first_deliveries({c: column_array(table, c, path) for c in cols})
 
     device = load("teleop.raw", ("seq", "axes", "buttons", "clutch", "mode", "tracking_confidence"))
     mapped = load("action.mapped", ("seq", "t_event", "raw_seq", "tcp_pos", "tcp_quat", "joint_target",

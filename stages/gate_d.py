@@ -1,10 +1,15 @@
-"""gate_d, replay: offline replay of the aligned record and shadow replay of sent actions.
+"""gate_d, replay: offline replay of the aligned and raw records, shadow replay, interface replay.
 
-Offline: non-finite values, master-clock jumps and long gaps, missing or stale
-measured state, missing scene camera, impossible joint velocity and single-frame
-TCP teleports (seed 002: > 50 mm). Shadow: sent joint targets against the MuJoCo
-model's joint limits, and sent-vs-measured tracking error with its estimated lag
-(seed 001's playback evaluation). Nothing is actuated; the model is kinematic.
+Offline, aligned: master-clock jumps and long gaps, missing or stale measured state,
+missing scene camera, impossible joint velocity and single-frame TCP teleports
+(seed 002: > 50 mm). Offline, raw at the native rate (what resampling would blur):
+non-finite values in every stream, frozen sensors, joint speed and one-sample TCP
+jumps with time from the sequence number. Shadow: sent joint targets against the
+MuJoCo model's joint limits and sent-vs-measured tracking error with its estimated
+lag (seed 001's playback evaluation). Interface: every sent command serialized
+through a controller stub (round trip, units, sequence, deadline, maximum age);
+a command the recorded controller executed although the stub refuses it is a
+finding. Nothing is actuated; the model is kinematic and the stub has no link.
 """
 
 from __future__ import annotations
@@ -13,8 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
+from demogate.clocks import episode_times
 from demogate.gatekit import Findings, write_gate
+from demogate.interface_replay import replay_interface
 from demogate.io import column_array, read_model, read_table
+from demogate.raw_replay import first_deliveries, frozen, joint_motion, load_stream, non_finite
+from demogate.rawstore import RawStore
 from demogate.qa_params import QAConfig
 from demogate.sim.kinematics import ForwardKinematics
 from demogate.stage import atomic_outputs, load_params, run_stage
@@ -23,6 +32,7 @@ from schemas.common import StrictModel, Verdict
 from schemas.config import RobotConfig
 
 ALIGNED = Path("data/aligned")
+STORE = Path("data/raw_store")
 REPORT = Path("reports/gates/gate_d.json")
 SUMMARY = Path("summaries/gate_d.json")
 
@@ -90,22 +100,63 @@ def replay_episode(table, fk: ForwardKinematics, qa: QAConfig, uuid: str, findin
     return row
 
 
-def gate_d(aligned_dir: Path, robot: RobotConfig, qa: QAConfig):
+def replay_raw(store: RawStore, uuid: str, fk: ForwardKinematics, qa: QAConfig, findings: Findings) -> dict:
+    """Native-rate offline replay and interface replay of one stored episode."""
+    record = store.record(uuid)
+    row = {"episode": uuid[:8]}
+    streams = {}
+    for spec in record.streams:
+        path = store.path(uuid, spec.file)
+        if not path.exists():  # a missing modality is ingest's and gate B's finding, not a replay's
+            continue
+        streams[spec.name] = columns = load_stream(path, spec)
+        min_frozen = max(qa.frozen_min_samples, int(round(qa.frozen_min_s * spec.nominal_rate_hz)))
+        for f in non_finite(spec.name, columns, spec) + frozen(spec.name, columns, spec, min_frozen):
+            findings.flag(uuid, Verdict.QUARANTINE, f.code, f.detail)
+    if "joint_state" in streams:
+        js = record.stream("joint_state")
+        for f in joint_motion(streams["joint_state"], js.nominal_rate_hz, fk, qa.max_joint_speed_rad_s,
+                              qa.teleport_mm * 1e-3):
+            findings.flag(uuid, Verdict.QUARANTINE, f"{f.code}_native_rate", f.detail)
+    if "action.sent" in streams:
+        path = store.path(uuid, record.stream("action.sent").file)
+        table = read_table(path)
+        sent = first_deliveries({c: column_array(table, c, path) for c in
+                                 ("seq", "t_event", "deadline", "joint_target", "gripper_target", "t_ack")})
+        t_ack_host = episode_times(record, sent["t_ack"], "controller") + record.t_start
+        interface = replay_interface(sent, t_ack_host, qa.max_command_age_ms * 1e-3)
+        if interface.round_trip_mismatches:
+            findings.flag(uuid, Verdict.REJECT, "serialization_mismatch",
+                          f"{interface.round_trip_mismatches} sent commands change on the wire")
+        if interface.executed_but_refused:
+            findings.flag(uuid, Verdict.QUARANTINE, "refused_command_executed",
+                          f"{interface.executed_but_refused} commands acknowledged by the controller although the "
+                          f"interface refuses them ({interface.refused}); first at row "
+                          f"{interface.first_executed_but_refused}")
+        row.update({"commands": interface.messages, "unacknowledged": interface.unacknowledged,
+                    "stub refusals": interface.executed_but_refused})
+    return row
+
+
+def gate_d(aligned_dir: Path, store_root: Path, robot: RobotConfig, qa: QAConfig):
     index = read_model(aligned_dir / "index.json", AlignedIndex)
+    store = RawStore(store_root)
     findings = Findings([e.episode_uuid for e in index.episodes])
     fk = ForwardKinematics(robot.name)
     rows = [replay_episode(read_table(aligned_dir / "episodes" / e.file), fk, qa, e.episode_uuid, findings)
             for e in index.episodes]
+    raw_rows = [replay_raw(store, e.episode_uuid, fk, qa, findings) for e in index.episodes]
     findings.check("shadow_joint_limits", all(
         r.code != "sent_outside_joint_limits" for v in findings.verdicts() for r in v.reasons),
         "every sent command lies inside the kinematic model's joint limits")
-    return findings.report("D", "Replay: offline and shadow replay of the aligned record", {"replay": rows})
+    return findings.report("D", "Replay: offline, shadow and interface replay", {"replay": rows,
+                                                                                 "raw_replay": raw_rows})
 
 
 def main() -> None:
     params = load_params(GateDParams)
     with atomic_outputs(REPORT, SUMMARY) as (report, summary):
-        write_gate(gate_d(ALIGNED, params.robot, params.qa), report, summary)
+        write_gate(gate_d(ALIGNED, STORE, params.robot, params.qa), report, summary)
 
 
 if __name__ == "__main__":

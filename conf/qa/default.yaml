@@ -11,3 +11,6 @@ mapping_replay_tol_deg: 0.01
 mapping_replay_settle_s: 0.5       # rows right after a mapper restart are not compared
 ik_consistency_tol_mm: 1.0         # FK(action.mapped.joint_target) vs its target (IK stops at 0.2 mm / 0.11 deg)
 ik_consistency_tol_deg: 0.5
+frozen_min_samples: 5              # identical consecutive samples of a noisy sensor that make it frozen
+frozen_min_s: 0.3
+max_command_age_ms: 40.0           # interface replay: a command older than this at the controller is stale

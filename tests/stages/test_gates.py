@@ -124,6 +124,61 @@ def test_gate_d_finds_a_single_frame_teleport(project_copy):
     assert report.verdict_of(episode["episode_uuid"]).verdict == Verdict.QUARANTINE
 
 
+def _rewrite_stored_stream(project, stream_file, edit):
+    """Rewrite one stored raw table of the first episode (bypassing the store's read-only bit on purpose)."""
+    manifest = json.loads((project / "data/raw_store/manifest.json").read_text())
+    entry = manifest["episodes"][0]
+    digest = entry["files"][stream_file]
+    path = project / "data/raw_store/objects" / digest[:2] / digest
+    path.chmod(0o644)
+    table = pq.read_table(path)
+    columns = {name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names}
+    columns = {k: (np.stack(v) if v.dtype == object and isinstance(v[0], np.ndarray) else np.array(v))
+               for k, v in columns.items()}
+    edit(columns)
+    pq.write_table(table_from_columns(columns), path)
+    return entry["episode_uuid"]
+
+
+def test_clean_run_has_no_native_rate_or_interface_findings(tiny_project):
+    report = _report(tiny_project, "d")
+    raw_codes = {"non_finite", "frozen_stream", "teleport_native_rate", "impossible_velocity_native_rate",
+                 "serialization_mismatch", "refused_command_executed"}
+    assert not raw_codes & _codes(report)
+    assert all(row["stub refusals"] == 0 and row["commands"] > 100 for row in report.tables["raw_replay"])
+
+
+def test_gate_d_finds_a_spike_between_camera_frames_at_the_native_rate(project_copy):
+    def spike(columns):
+        q = columns["position"]
+        q[len(q) // 2 + 1, 0] += 0.3  # 100 Hz joint stream, 20 Hz camera: an odd row lies between frames
+    victim = _rewrite_stored_stream(project_copy, "joint_state.parquet", spike)
+    run_stage(project_copy, "gate_d")
+    codes = {r.code for r in _report(project_copy, "d").verdict_of(victim).reasons}
+    assert {"teleport_native_rate", "impossible_velocity_native_rate"} <= codes
+
+
+def test_gate_d_finds_a_frozen_force_sensor_and_nan(project_copy):
+    def stick(columns):
+        w = columns["wrench"]
+        w[200:260] = w[200]
+        w[400, 2] = np.nan
+    victim = _rewrite_stored_stream(project_copy, "force.parquet", stick)
+    run_stage(project_copy, "gate_d")
+    verdict = _report(project_copy, "d").verdict_of(victim)
+    assert {"frozen_stream", "non_finite"} <= {r.code for r in verdict.reasons}
+    assert verdict.verdict == Verdict.QUARANTINE
+
+
+def test_gate_d_finds_commands_executed_past_their_deadline(project_copy):
+    def late(columns):
+        columns["t_ack"][300:305] = columns["t_ack"][300:305] + 0.5  # acked half a second late
+    victim = _rewrite_stored_stream(project_copy, "action.sent.parquet", late)
+    run_stage(project_copy, "gate_d")
+    codes = {r.code for r in _report(project_copy, "d").verdict_of(victim).reasons}
+    assert "refused_command_executed" in codes
+
+
 def test_gate_c_rejects_a_stop_hidden_inside_a_success(project_copy):
     def hide_stop(record):
         record["safety_events"].append({"kind": "protective_stop", "t_event": record["t_end"] - 1.0,
