@@ -9,8 +9,9 @@ stages:
     metrics: [{summaries/capture_sim.json: {cache: false}}]
   ingest:
     cmd: python -m stages.ingest
-    deps: [stages/ingest.py, demogate/validate.py, demogate/rawstore.py, schemas, data/capture]
-    params: [ingest]
+    # The source is config: data/capture (capture_sim) by default, or an imported recording.
+    deps: [stages/ingest.py, demogate/validate.py, demogate/rawstore.py, demogate/importers, schemas, "${source.path}"]
+    params: [ingest, source]
     outs: [data/raw_store]
     metrics: [{summaries/ingest.json: {cache: false}}]
   calibrate:

@@ -248,3 +248,6 @@ evaluate:
   max_frames_per_episode: 400
 report:
   title: demogate release report
+source:
+  kind: capture_sim
+  path: data/capture

@@ -12,5 +12,6 @@ defaults:
   - train: default
   - evaluate: default
   - report: default
+  - source: capture_sim
   - _self_
   - experiment: null

@@ -9,10 +9,46 @@ from pathlib import Path
 
 from demogate.errors import InputError
 from demogate.io import read_model, sha256_file
-from schemas.raw import EpisodeRecord, SessionRecord
+from schemas.imported import (
+    IMPORTED_EPISODE_SCHEMA,
+    IMPORTED_SESSION_SCHEMA,
+    ImportedEpisodeRecord,
+    ImportedSessionRecord,
+)
+from schemas.raw import RAW_EPISODE_SCHEMA, RAW_SESSION_SCHEMA, EpisodeRecord, SessionRecord
 from schemas.rawstore import RawStoreManifest, StoredEpisode
 
 MANIFEST = "manifest.json"
+
+# A record names its contract in schema_version; the reader picks the model from it, so an imported
+# episode (nullable unknowns) is never validated as a native one or the other way round.
+EPISODE_MODELS = {RAW_EPISODE_SCHEMA: EpisodeRecord, IMPORTED_EPISODE_SCHEMA: ImportedEpisodeRecord}
+SESSION_MODELS = {RAW_SESSION_SCHEMA: SessionRecord, IMPORTED_SESSION_SCHEMA: ImportedSessionRecord}
+
+
+def _schema_of(path: Path, models: dict) -> type:
+    if not path.is_file():
+        raise InputError(path, "file not found")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise InputError(path, f"not valid JSON ({exc})") from exc
+    version = data.get("schema_version") if isinstance(data, dict) else None
+    if version not in models:
+        raise InputError(path, f"unknown schema_version {version!r}; expected one of {sorted(models)}",
+                         field="schema_version")
+    return models[version]
+
+
+def read_episode_record(path: str | Path) -> EpisodeRecord:
+    """A native :class:`EpisodeRecord` or an :class:`ImportedEpisodeRecord` (a subclass), by schema_version."""
+    path = Path(path)
+    return read_model(path, _schema_of(path, EPISODE_MODELS))
+
+
+def read_session_record(path: str | Path) -> SessionRecord:
+    path = Path(path)
+    return read_model(path, _schema_of(path, SESSION_MODELS))
 
 
 def object_path(root: Path, digest: str) -> Path:
@@ -32,6 +68,32 @@ def put_object(root: Path, source: Path, digest: str) -> Path:
     os.chmod(tmp, 0o444)
     os.replace(tmp, target)
     return target
+
+
+def manifest_digests(manifest_file: Path) -> list[str]:
+    """Every object digest a manifest names, read leniently so stores of older schema versions are covered."""
+    try:
+        data = json.loads(manifest_file.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise InputError(manifest_file, f"raw store manifest unreadable ({exc})") from exc
+    try:
+        digests = [data["session_sha256"]]
+        digests += [d for e in data.get("episodes", []) for d in e["files"].values()]
+        digests += [d for c in data.get("captures", []) for d in c["files"].values()]
+        digests += list(data.get("source_objects", {}).values())
+    except (KeyError, TypeError, AttributeError) as exc:
+        raise InputError(manifest_file, f"raw store manifest malformed ({exc!r})") from exc
+    return digests
+
+
+def verify_store(root: Path) -> None:
+    """Refuse a store whose objects were altered: raw records are immutable."""
+    if not (root / MANIFEST).exists():
+        return
+    for digest in manifest_digests(root / MANIFEST):
+        path = object_path(root, digest)
+        if path.exists() and sha256_file(path) != digest:
+            raise InputError(path, f"raw object altered since ingest (expected sha256 {digest})")
 
 
 class RawStore:
@@ -57,10 +119,10 @@ class RawStore:
         return object_path(self.root, entry.files[name])
 
     def record(self, episode_uuid: str) -> EpisodeRecord:
-        return read_model(self.path(episode_uuid, "episode.json"), EpisodeRecord)
+        return read_episode_record(self.path(episode_uuid, "episode.json"))
 
     def session(self) -> SessionRecord:
-        return read_model(object_path(self.root, self.manifest.session_sha256), SessionRecord)
+        return read_session_record(object_path(self.root, self.manifest.session_sha256))
 
     def capture_files(self, capture_id: str) -> dict[str, Path]:
         for capture in self.manifest.captures:

@@ -1,7 +1,8 @@
 # @package _global_
 # One injected defect per class, each on its own episode of the plan (seed 002: >50 mm teleports and a
 # constant ~333 ms encoder delay; seed 003: a permuted 6D/quaternion flatten order). Three episodes per
-# cell give 18 episodes: 15 carry one fault each, the last three stay clean as the quiet case.
+# cell give 18 episodes: 14 carry one fault each, the last four stay clean as the quiet case. A truncated
+# video is not in this plan: ingest refuses a truncated raw file outright (tests/stages/test_ingest.py).
 # The permutation swaps y and z of tcp_quat: the arm points down at 45 deg yaw, q ~ (0, .707, .707, 0),
 # so swapping x and y would inject nothing.
 # What was injected where is written to data/capture_truth/<episode>.json ("injections").
@@ -22,4 +23,3 @@ capture:
     - {kind: reorder, episode: 11, stream: action.sent, at_s: 3.0, duration_s: 0.5}
     - {kind: velocity_spike, episode: 12, stream: joint_state, field: position, channel: 1, offset: 0.2, at_s: 5.0, duration_s: 1.0}
     - {kind: inf, episode: 13, stream: action.sent, field: gripper_target, at_s: 2.0, duration_s: 0.1}
-    - {kind: truncated_video, episode: 14, stream: camera.wrist, keep_fraction: 0.6}

@@ -228,7 +228,7 @@ def test_timing_faults_land_in_a_recorded_episode(tmp_path):
     jump = col(faulty, "joint_state", "t_event") - col(clean, "joint_state", "t_event")
     first = injected["clock_jump"]["first_row"]
     assert np.all(jump[:first] == 0) and np.allclose(jump[first:], 0.25)
-    lost = set(col(clean, "camera.wrist", "seq").tolist()) - set(col(faulty, "camera.wrist", "seq").tolist())
+    lost = set(range(truth["cameras"]["wrist"]["frames_rendered"])) - set(col(faulty, "camera.wrist", "seq").tolist())
     assert set(range(injected["frame_drop"]["first_row"], injected["frame_drop"]["last_row"] + 1)) <= lost
     assert probe_video(faulty / "camera.wrist.mp4")[0] == len(col(faulty, "camera.wrist", "seq"))
     assert np.any(np.diff(col(faulty, "action.sent", "t_arrival")) < 0)
