@@ -37,7 +37,7 @@ class CheckResult(StrictModel):
 
 class GateReport(StrictModel):
     schema_version: Literal["demogate.gate_report/1"] = GATE_SCHEMA
-    gate: Literal["A", "B", "C", "D", "E"]
+    gate: Literal["ingest", "A", "B", "C", "D", "E"] = Field(description="ingest: its schema findings, as a gate")
     title: str
     checks: list[CheckResult]
     episodes: list[EpisodeVerdict]

@@ -20,7 +20,7 @@ from demogate.errors import InputError
 from demogate.io import read_model, sha256_json, write_json, write_model
 from demogate.rawstore import RawStore
 from demogate.stage import atomic_outputs, load_params, run_stage
-from demogate.verdicts import combined_verdicts, read_gates
+from demogate.verdicts import combined_verdicts, ingest_as_gate, read_gates
 from schemas.aligned import AlignedIndex
 from schemas.common import StrictModel, Verdict
 from schemas.split import Exclusion, OverlapAudit, SplitManifest
@@ -90,7 +90,7 @@ def split_all(store_root: Path, aligned_file: Path, gate_files: list[Path], cfg:
     store = RawStore(store_root)
     index = read_model(aligned_file, AlignedIndex)
     uuids = [e.episode_uuid for e in index.episodes]
-    verdicts = combined_verdicts(read_gates(gate_files), uuids)
+    verdicts = combined_verdicts([ingest_as_gate(store.manifest), *read_gates(gate_files)], uuids)
     admitted = [u for u in uuids if verdicts[u][0] == Verdict.PASS]
     excluded = [Exclusion(episode_uuid=u, verdict=verdicts[u][0].value, reasons=verdicts[u][1])
                 for u in uuids if verdicts[u][0] != Verdict.PASS]
