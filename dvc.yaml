@@ -35,7 +35,8 @@ stages:
     metrics: [{summaries/gate_a.json: {cache: false}}]
   gate_b:
     cmd: python -m stages.gate_b
-    deps: [stages/gate_b.py, demogate/gatekit.py, schemas, data/raw_store]
+    deps: [stages/gate_b.py, demogate/gatekit.py, demogate/event_timeline.py, demogate/clocks.py, schemas,
+           data/raw_store]
     params: [qa]
     outs: [{reports/gates/gate_b.json: {cache: false}}]
     metrics: [{summaries/gate_b.json: {cache: false}}]

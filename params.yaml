@@ -216,6 +216,7 @@ qa:
   frozen_min_samples: 5
   frozen_min_s: 0.3
   max_command_age_ms: 40.0
+  watchdog_tolerance_ms: 100.0
 split:
   seed: 13
   splits:

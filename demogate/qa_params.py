@@ -23,3 +23,4 @@ class QAConfig(StrictModel):
     frozen_min_samples: int = Field(ge=2)
     frozen_min_s: float = Field(gt=0)
     max_command_age_ms: float = Field(gt=0)
+    watchdog_tolerance_ms: float = Field(gt=0)

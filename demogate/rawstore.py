@@ -118,6 +118,12 @@ class RawStore:
             raise InputError(self.root / MANIFEST, f"episode {episode_uuid} has no file {name}", field="files")
         return object_path(self.root, entry.files[name])
 
+    def stored_streams(self, episode_uuid: str, record=None) -> list:
+        """The record's stream specs whose table was stored (a missing modality is declared but absent)."""
+        record = record or self.record(episode_uuid)
+        files = self.entry(episode_uuid).files
+        return [spec for spec in record.streams if spec.file in files]
+
     def record(self, episode_uuid: str) -> EpisodeRecord:
         return read_episode_record(self.path(episode_uuid, "episode.json"))
 

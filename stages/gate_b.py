@@ -5,6 +5,12 @@ gaps are counted as drops and repeats as duplicate deliveries), arrivals that
 overtake earlier samples are counted as reorder, no sample arrives before its own event time (beyond the clock
 uncertainty), and the authority transitions form an unbroken chain of the
 state machine whose sent-action sequences exist.
+
+The episode's event timeline is reconstructed from the record alone (clutch and mode
+changes from teleop.raw, authority transitions, safety events) and cross-checked:
+the commands of every authority interval carry that authority's owner, and every
+run of missed controller deadlines is answered by a watchdog event, and no watchdog
+fires without one.
 """
 
 from __future__ import annotations
@@ -13,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from demogate.clocks import domain_to_host
+from demogate.clocks import domain_to_host, episode_times
+from demogate.event_timeline import deadline_audit, device_events, owner_mismatches, record_events
 from demogate.gatekit import Findings, write_gate
 from demogate.io import column_array, read_table
 from demogate.qa_params import QAConfig
@@ -49,11 +56,13 @@ def authority_problems(record: EpisodeRecord, n_sent: int) -> list[str]:
     return problems
 
 
-def check_episode(store: RawStore, uuid: str, qa: QAConfig, findings: Findings) -> dict:
+def check_episode(store: RawStore, uuid: str, qa: QAConfig, findings: Findings, timeline: list[dict]) -> dict:
     record = store.record(uuid)
     row = {"episode": uuid[:8]}
-    for spec in record.streams:
-        table = read_table(store.path(uuid, spec.file))
+    tables = {}
+    n_sent = 0
+    for spec in store.stored_streams(uuid, record):
+        table = tables[spec.name] = read_table(store.path(uuid, spec.file))
         seq = column_array(table, "seq")
         arrival = column_array(table, "t_arrival")
         clock = record.clock(spec.clock_domain)
@@ -83,16 +92,42 @@ def check_episode(store: RawStore, uuid: str, qa: QAConfig, findings: Findings) 
     for problem in problems:
         findings.flag(uuid, Verdict.REJECT, "authority_unreconstructable", problem)
     row["transitions"] = len(record.authority_transitions)
+    events = record_events(record)
+    if "teleop.raw" in tables:
+        dev = tables["teleop.raw"]
+        t_dev = episode_times(record, column_array(dev, "t_event"), "device")
+        events += device_events(t_dev, column_array(dev, "clutch"), column_array(dev, "mode"))
+    if "action.sent" in tables:
+        sent = tables["action.sent"]
+        for problem in owner_mismatches(record, column_array(sent, "seq"), column_array(sent, "owner")):
+            findings.flag(uuid, Verdict.REJECT, "authority_owner_mismatch", problem)
+        t_ack_host = episode_times(record, column_array(sent, "t_ack"), "controller") + record.t_start
+        audit = deadline_audit(record, column_array(sent, "deadline"), t_ack_host, qa.watchdog_tolerance_ms * 1e-3)
+        if audit.unreported_runs:
+            findings.flag(uuid, Verdict.QUARANTINE, "deadline_miss_unreported",
+                          f"{audit.unreported_runs} of {audit.miss_runs} runs of missed deadlines have no watchdog")
+        if audit.unfounded_watchdogs:
+            findings.flag(uuid, Verdict.QUARANTINE, "watchdog_without_miss",
+                          f"{audit.unfounded_watchdogs} watchdog events with no missed deadline near them")
+        row.update({"deadline misses": audit.misses, "watchdog runs": audit.miss_runs})
+    timeline.extend({"episode": uuid[:8], "t": round(e.t, 3), "source": e.source, "kind": e.kind,
+                     "detail": e.detail} for e in sorted(events, key=lambda e: e.t))
+    kinds = [e.kind for e in events]
+    row.update({"clutch changes": sum(k.startswith("clutch") for k in kinds),
+                "mode changes": kinds.count("mode_change"),
+                "safety events": len(record.safety_events)})
     return row
 
 
 def gate_b(store_root: Path, qa: QAConfig):
     store = RawStore(store_root)
     findings = Findings(store.episode_uuids)
-    rows = [check_episode(store, uuid, qa, findings) for uuid in store.episode_uuids]
+    timeline: list[dict] = []
+    rows = [check_episode(store, uuid, qa, findings, timeline) for uuid in store.episode_uuids]
     findings.check("authority_chain", all(v.verdict != Verdict.REJECT for v in findings.verdicts()),
                    "every episode's authority transitions follow the state machine")
-    return findings.report("B", "Dry capture: timing, sequences and authority reconstruct", {"streams": rows})
+    return findings.report("B", "Dry capture: timing, sequences and authority reconstruct",
+                           {"streams": rows, "timeline": timeline})
 
 
 def main() -> None:

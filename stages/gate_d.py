@@ -105,10 +105,8 @@ def replay_raw(store: RawStore, uuid: str, fk: ForwardKinematics, qa: QAConfig, 
     record = store.record(uuid)
     row = {"episode": uuid[:8]}
     streams = {}
-    for spec in record.streams:
+    for spec in store.stored_streams(uuid, record):  # a missing modality is ingest's finding, not a replay's
         path = store.path(uuid, spec.file)
-        if not path.exists():  # a missing modality is ingest's and gate B's finding, not a replay's
-            continue
         streams[spec.name] = columns = load_stream(path, spec)
         min_frozen = max(qa.frozen_min_samples, int(round(qa.frozen_min_s * spec.nominal_rate_hz)))
         for f in non_finite(spec.name, columns, spec) + frozen(spec.name, columns, spec, min_frozen):

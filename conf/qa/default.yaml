@@ -14,3 +14,4 @@ ik_consistency_tol_deg: 0.5
 frozen_min_samples: 5              # identical consecutive samples of a noisy sensor that make it frozen
 frozen_min_s: 0.3
 max_command_age_ms: 40.0           # interface replay: a command older than this at the controller is stale
+watchdog_tolerance_ms: 100.0      # a watchdog event belongs to a run of missed deadlines within this

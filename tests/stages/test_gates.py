@@ -179,6 +179,20 @@ def test_gate_d_finds_commands_executed_past_their_deadline(project_copy):
     assert "refused_command_executed" in codes
 
 
+def test_gate_b_reconstructs_the_timeline_and_rejects_a_command_with_the_wrong_owner(project_copy):
+    report = _report(project_copy, "b")
+    kinds = {row["kind"] for row in report.tables["timeline"]}
+    assert {"transition", "clutch_engaged"} <= kinds
+    assert all(row["deadline misses"] == 0 for row in report.tables["streams"])
+
+    def usurp(columns):
+        columns["owner"][len(columns["owner"]) // 2] = "policy"  # a policy command inside a human demo
+    victim = _rewrite_stored_stream(project_copy, "action.sent.parquet", usurp)
+    run_stage(project_copy, "gate_b")
+    verdict = _report(project_copy, "b").verdict_of(victim)
+    assert verdict.verdict == Verdict.REJECT and "authority_owner_mismatch" in {r.code for r in verdict.reasons}
+
+
 def test_gate_c_rejects_a_stop_hidden_inside_a_success(project_copy):
     def hide_stop(record):
         record["safety_events"].append({"kind": "protective_stop", "t_event": record["t_end"] - 1.0,
