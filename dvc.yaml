@@ -3,7 +3,8 @@
 stages:
   capture_sim:
     cmd: python -m stages.capture_sim
-    deps: [stages/capture_sim.py, demogate/sim, demogate/recorder.py, demogate/video.py, schemas]
+    deps: [stages/capture_sim.py, demogate/sim, demogate/recorder.py, demogate/faults.py, demogate/clocks.py,
+           demogate/calibration.py, demogate/video.py, schemas]
     params: [robot, task, capture]
     outs: [data/capture, data/capture_truth]
     metrics: [{summaries/capture_sim.json: {cache: false}}]
@@ -16,7 +17,9 @@ stages:
     metrics: [{summaries/ingest.json: {cache: false}}]
   calibrate:
     cmd: python -m stages.calibrate
-    deps: [stages/calibrate.py, demogate/rawstore.py, schemas, data/raw_store]
+    # The robot model (kinematics + scene) turns hand-eye joint positions into gripper poses.
+    deps: [stages/calibrate.py, demogate/calibration.py, demogate/rawstore.py, demogate/sim/kinematics.py,
+           demogate/sim/scene.py, schemas, data/raw_store]
     params: [calibrate]
     outs: [data/calibration]
     metrics: [{summaries/calibrate.json: {cache: false}}]

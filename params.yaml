@@ -146,11 +146,29 @@ capture:
   calibration:
     board:
       inner_corners:
-      - 6
+      - 7
       - 4
       square_m: 0.03
     board_views: 24
+    fixture:
+      fixture_id: board_stand_a
+      version: stand-v1
+      centre_m:
+      - 0.2
+      - 0.0
+      - 0.06
+      tilt_deg: 20.0
+    fixture_views: 3
+    hand_eye_views: 18
     probe_views: 3
+    capture_scale: 5
+    pixel_noise: 1.0
+    mount:
+      offset_mm: 3.0
+      offset_deg: 0.3
+      drift_mm_per_min: 0.02
+      drift_deg_per_min: 0.002
+      loose_blocks: []
   bounded_first_block:
     enabled: true
     workspace_min_m:
@@ -169,12 +187,17 @@ capture:
 ingest:
   max_seq_gap_fraction: 0.5
 calibrate:
-  camera: scene
-  algorithm: opencv.calibrateCamera
-  probe_threshold_px: 1.0
   min_views: 6
   fix_aspect_ratio: true
   distortion: k1k2
+  ransac_max_error_px: 4.0
+  hand_eye_method: park
+  hand_eye_min_views: 6
+  probe:
+    max_reprojection_px: 1.0
+    max_translation_mm: 1.0
+    max_rotation_deg: 0.1
+  operator: calibration_owner
 align:
   master: camera.wrist
   gripper_method: hold

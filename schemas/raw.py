@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from schemas.common import (
     AuthorityState,
@@ -170,8 +170,21 @@ class EpisodeRecord(StrictModel):
         raise KeyError(name)
 
 
+class BoardFixture(StrictModel):
+    """A calibration board on a stand whose pose in the world was surveyed (a cell's calibration fixture)."""
+
+    fixture_id: str
+    fixture_version: str
+    T_world_board: list[list[float]] = Field(
+        description="4x4, m; board frame: origin at the board centre, x along the inner-corner columns, "
+                    "y toward the printed top, z out of the printed face")
+
+
 class CalibrationCapture(StrictModel):
-    """Images of a fiducial board taken for a calibration or a drift probe."""
+    """Images of a fiducial board taken for a calibration or a drift probe.
+
+    `purpose` says why it was taken; `target` what was seen: a board held at free poses (intrinsics) or
+    the board on its surveyed fixture (extrinsics, hand-eye, drift probes)."""
 
     capture_id: str
     purpose: Literal["calibration", "probe_open", "probe_close"]
@@ -180,6 +193,21 @@ class CalibrationCapture(StrictModel):
     board_inner_corners: tuple[int, int]
     board_square_m: float
     t_host: float
+    target: Literal["free_board", "fixture_board"] = "free_board"
+    fixture: BoardFixture | None = Field(default=None, description="the fixture seen; set when target is fixture_board")
+    robot_joint_positions: list[list[float]] | None = Field(
+        default=None, description="per image, the arm's measured joint positions (rad, robot joint order) when "
+                                  "the camera rides on the arm (hand-eye captures)")
+    operator: str | None = Field(default=None, description="who took the capture")
+
+    @model_validator(mode="after")
+    def _target_has_what_it_needs(self) -> "CalibrationCapture":
+        if (self.target == "fixture_board") != (self.fixture is not None):
+            raise ValueError(f"capture {self.capture_id}: fixture must be given exactly when target is fixture_board")
+        if self.robot_joint_positions is not None and len(self.robot_joint_positions) != len(self.images):
+            raise ValueError(f"capture {self.capture_id}: {len(self.robot_joint_positions)} joint positions for "
+                             f"{len(self.images)} images")
+        return self
 
 
 class CollectionBlock(StrictModel):

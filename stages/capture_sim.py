@@ -3,9 +3,12 @@
 Operators x object instances x repetitions are demonstrated in MuJoCo through
 device -> mapper (mink IK) -> safety projection -> controller; the recorder stamps
 every stream on its own clock and writes the raw session. Each collection block
-(one per operator) opens with a calibration capture and a drift probe of the
-scene camera and closes with a second probe. Ground truth (true clocks, physical
-outcome) goes to a separate directory that no pipeline stage reads.
+(one per operator and scene) is a calibration epoch: the scene camera is remounted
+(a few mm / a fraction of a degree off its drawing) and then creeps slowly; the block
+opens with calibration captures (free-held board for intrinsics, a surveyed fixture
+board for the scene camera's extrinsics and the wrist camera's hand-eye) and a drift
+probe, and closes with a second probe. Ground truth (true clocks, camera poses,
+physical outcome) goes to a separate directory that no pipeline stage reads.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from typing import Literal
 
 import cv2
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from demogate.faults import faults_for_episode
 from demogate.io import write_json, write_model
@@ -29,7 +32,7 @@ from demogate.stage import atomic_outputs, load_params, progress, run_stage
 from schemas.common import StrictModel
 from schemas.config import RobotConfig, TaskCard
 from schemas.faults import FaultSpec
-from schemas.raw import CalibrationCapture, CollectionBlock, SafetyLimitsRecord, SessionRecord
+from schemas.raw import BoardFixture, CalibrationCapture, CollectionBlock, SafetyLimitsRecord, SessionRecord
 
 OUT = Path("data/capture")
 TRUTH = Path("data/capture_truth")
@@ -87,11 +90,57 @@ class BoardConfig(StrictModel):
     inner_corners: tuple[int, int]
     square_m: float = Field(gt=0)
 
+    @field_validator("inner_corners")
+    @classmethod
+    def _asymmetric(cls, v: tuple[int, int]) -> tuple[int, int]:
+        from demogate.calibration import board_is_asymmetric
+
+        # On a board that looks the same after a half turn, the corner order (and so the camera pose
+        # against a fixture) is ambiguous; an odd sum of inner corners breaks the symmetry.
+        if not board_is_asymmetric(v):
+            raise ValueError(f"{list(v)} gives a half-turn symmetric board; use an odd sum, e.g. [7, 4]")
+        return v
+
+
+class FixtureConfig(StrictModel):
+    """The surveyed stand the board sits on for extrinsics, hand-eye and drift probes."""
+
+    fixture_id: str
+    version: str
+    centre_m: tuple[float, float, float] = Field(description="board centre, world frame")
+    tilt_deg: float = Field(ge=-60, le=60, description="face turned from straight up toward +x")
+    yaw_deg: float = 0.0
+
+
+class LooseMountConfig(StrictModel):
+    """A block whose scene-camera mount creeps far faster than usual (a loose clamp): the drift fault."""
+
+    block: int = Field(ge=0, description="block index in plan order")
+    drift_mm_per_min: float = Field(ge=0)
+    drift_deg_per_min: float = Field(ge=0)
+
+
+class SceneCameraMountConfig(StrictModel):
+    """Where the scene camera really is: a new mount offset every block, then a slow drift within it."""
+
+    offset_mm: float = Field(ge=0, description="std per axis of the mount position error, redrawn each block")
+    offset_deg: float = Field(ge=0, description="std per axis of the mount rotation error, redrawn each block")
+    drift_mm_per_min: float = Field(ge=0, description="camera-centre creep within a block (thermal, sag)")
+    drift_deg_per_min: float = Field(ge=0)
+    loose_blocks: list[LooseMountConfig] = Field(default_factory=list)
+
 
 class CalibrationCaptureConfig(StrictModel):
     board: BoardConfig
-    board_views: int = Field(ge=3)
-    probe_views: int = Field(ge=1)
+    board_views: int = Field(ge=3, description="free-board views for the scene camera's intrinsics")
+    probe_views: int = Field(ge=1, description="frames of the fixture board per drift probe")
+    capture_scale: int = Field(ge=1, le=10, description="calibration images at this multiple of the stream "
+                                                        "resolution: the sensor's native resolution")
+    pixel_noise: float = Field(ge=0, le=20, description="sensor noise on calibration images, std in 8-bit DN")
+    fixture: FixtureConfig
+    fixture_views: int = Field(ge=1, description="frames of the fixture board for the scene camera's extrinsics")
+    hand_eye_views: int = Field(ge=3, description="arm poses with the wrist camera viewing the fixture")
+    mount: SceneCameraMountConfig
 
 
 class InterventionConfig(StrictModel):
@@ -189,6 +238,10 @@ class CaptureParams(StrictModel):
         beyond = [sc.episode for sc in [*cap.scenarios, *cap.faults] if sc.episode >= n_episodes]
         if beyond:
             raise ValueError(f"capture.scenarios/faults: episode(s) {beyond} beyond the plan's {n_episodes} episodes")
+        n_blocks = len(cap.roster) * len(cap.scene_ids)
+        loose = [m.block for m in cap.calibration.mount.loose_blocks if m.block >= n_blocks]
+        if loose:
+            raise ValueError(f"capture.calibration.mount.loose_blocks: block(s) {loose} beyond the plan's {n_blocks} blocks")
         missing_clocks = {"device", "controller", "gripper", "ft_sensor", "camera_wrist", "camera_scene"} - set(cap.clocks)
         if missing_clocks:
             raise ValueError(f"capture.clocks: missing {sorted(missing_clocks)}")
@@ -223,8 +276,14 @@ def safety_limits(params: CaptureParams, item: dict) -> SafetyLimitsRecord:
                               velocity_scale=robot.velocity_scale, force_limit_n=robot.force_limit_n, bounded=False)
 
 
-def sim_spec(params: CaptureParams, item: dict):
-    """Translate params (robot, task card, capture) into the simulator's episode spec."""
+def sim_spec(params: CaptureParams, item: dict, scene_camera: np.ndarray | None = None):
+    """Translate params (robot, task card, capture) into the simulator's episode spec.
+
+    `scene_camera` is the scene camera's true T_world_camera for this episode (see `SceneCameraMount`);
+    None renders it at its designed pose."""
+    import dataclasses
+
+    from demogate.sim.board import mujoco_camera_mount
     from demogate.sim.episode import EpisodeSimSpec
     from demogate.sim.evaluator import InsertionTolerances
     from demogate.sim.operator import OperatorSpec
@@ -234,6 +293,9 @@ def sim_spec(params: CaptureParams, item: dict):
     cap, task, robot = params.capture, params.task, params.robot
     peg = task.object_instances[item["object"]]
     limits = safety_limits(params, item)
+    scene = SCENES[item["scene"]]
+    if scene_camera is not None:
+        scene = dataclasses.replace(scene, scene_camera_mount=mujoco_camera_mount(scene_camera))
     rates = cap.rates_hz
     return EpisodeSimSpec(
         robot=robot.name,
@@ -241,7 +303,7 @@ def sim_spec(params: CaptureParams, item: dict):
         peg=PegSpec(instance_id=item["object"], shape="box" if peg.shape == "square" else "cylinder",
                     size_m=peg.size_mm * 1e-3, height_m=peg.height_mm * 1e-3, mass_kg=peg.mass_kg,
                     rgba=tuple(peg.rgba)),
-        scene=SCENES[item["scene"]], seed=item["seed"], initial_state_bin=task.initial_state_bins[item["bin"]],
+        scene=scene, seed=item["seed"], initial_state_bin=task.initial_state_bins[item["bin"]],
         device_hz=rates.device, control_hz=rates.control, joint_state_hz=rates.joint_state, gripper_hz=rates.gripper,
         force_hz=rates.force, camera_fps=rates.camera, image_height=cap.image.height, image_width=cap.image.width,
         max_duration_s=task.termination.max_duration_s,
@@ -301,48 +363,196 @@ def simulate_and_record(params: CaptureParams, item: dict, t_host_start: float, 
     """Both halves in this process: fine for inspection, but see capture_session for byte-identical videos."""
     from demogate.sim.episode import simulate_episode
 
-    return record(params, item, t_host_start, simulate_episode(sim_spec(params, item)), out_dir)
+    mount = SceneCameraMount(params, item["block"], item["scene"], block_schedule(params)[item["block"]]["mount"])
+    sim = simulate_episode(sim_spec(params, item, mount.pose(t_host_start)))
+    truth = record(params, item, t_host_start, sim, out_dir)
+    truth["scene_camera"] = mount.episode_truth(t_host_start, truth["duration_s"])
+    return truth
 
 
 def _simulate_job(args):
     from demogate.sim.episode import simulate_episode
 
-    params_json, item = args
-    return simulate_episode(sim_spec(CaptureParams.model_validate_json(params_json), item))
+    params_json, item, scene_camera = args
+    return simulate_episode(sim_spec(CaptureParams.model_validate_json(params_json), item, np.array(scene_camera)))
+
+
+# --------------------------------------------------------------------------------------------------
+# Calibration epochs: the session timeline, the scene-camera mount and the block's captures
+# --------------------------------------------------------------------------------------------------
+
+# Episodes sit in 30 s slots (the longest episode plus its reset). Before each block the cell spends a
+# minute on calibration: the camera is (re)mounted, then intrinsics, extrinsics and hand-eye captures,
+# then the opening drift probe; the closing probe ends the block's last slot.
+EPISODE_SLOT_S = 30.0
+BLOCK_CALIBRATION_S = 60.0
+CAPTURE_LEAD_S = {"mount": 55.0, "intrinsics": 50.0, "extrinsics": 40.0, "hand_eye": 30.0, "probe_open": 5.0}
+
+
+def episode_starts(plan: list[dict]) -> list[float]:
+    """Host time of every episode start on one session timeline (clock drift accumulates across it)."""
+    return [100.0 + EPISODE_SLOT_S * item["position"] + BLOCK_CALIBRATION_S * item["block"] for item in plan]
+
+
+def block_schedule(params: CaptureParams) -> dict[int, dict[str, float]]:
+    """Host times of each block's mount and calibration captures, by block index."""
+    plan = plan_episodes(params)
+    spans: dict[int, list[float]] = {}
+    for item, t in zip(plan, episode_starts(plan)):
+        spans.setdefault(item["block"], []).append(t)
+    return {b: {**{k: min(ts) - lead for k, lead in CAPTURE_LEAD_S.items()},
+                "probe_close": max(ts) + EPISODE_SLOT_S - 2.0} for b, ts in spans.items()}
+
+
+class SceneCameraMount:
+    """The scene camera's true pose over one block: designed pose + this block's mount error + drift.
+
+    Remounting puts the camera a few mm / a fraction of a degree off its drawing, a fresh error every
+    block (seeded by the session seed and block); within the block the mount creeps at a constant rate
+    along a seeded direction (translation of the camera centre, rotation about a seeded axis through it),
+    faster on a block listed as loose."""
+
+    def __init__(self, params: CaptureParams, block: int, scene_id: str, t_mount: float):
+        from demogate.calibration import make_transform
+        from demogate.sim.scene import SCENES, look_at_quat, quat_to_mat
+
+        cfg = params.capture.calibration.mount
+        scene = SCENES[scene_id]
+        R_design = quat_to_mat(look_at_quat(scene.scene_camera_eye, scene.scene_camera_target)) @ np.diag([1., -1., -1.])
+        self.T_design = make_transform(R_design, scene.scene_camera_eye)
+        rng = np.random.default_rng([params.capture.seed, block, 5])
+        self.offset_m = rng.normal(0.0, cfg.offset_mm * 1e-3, 3)
+        self.offset_rad = rng.normal(0.0, np.deg2rad(cfg.offset_deg), 3)
+        direction, axis = rng.normal(size=3), rng.normal(size=3)
+        self.drift_direction = direction / np.linalg.norm(direction)
+        self.drift_axis = axis / np.linalg.norm(axis)
+        loose = {m.block: m for m in cfg.loose_blocks}.get(block)
+        self.drift_mm_per_min = loose.drift_mm_per_min if loose else cfg.drift_mm_per_min
+        self.drift_deg_per_min = loose.drift_deg_per_min if loose else cfg.drift_deg_per_min
+        self.t_mount = t_mount
+
+    def pose(self, t: float) -> np.ndarray:
+        """True T_world_camera (OpenCV axes) at host time t."""
+        from demogate.calibration import make_transform, rotation
+
+        minutes = max(t - self.t_mount, 0.0) / 60.0
+        R = (rotation(self.drift_axis * np.deg2rad(self.drift_deg_per_min * minutes)) @ rotation(self.offset_rad)
+             @ self.T_design[:3, :3])
+        p = self.T_design[:3, 3] + self.offset_m + self.drift_direction * self.drift_mm_per_min * 1e-3 * minutes
+        return make_transform(R, p)
+
+    def truth(self) -> dict:
+        return {"T_world_camera_design": self.T_design.tolist(), "offset_mm": (self.offset_m * 1e3).tolist(),
+                "offset_rotvec_deg": np.rad2deg(self.offset_rad).tolist(), "t_mount": self.t_mount,
+                "drift_mm_per_min": self.drift_mm_per_min, "drift_deg_per_min": self.drift_deg_per_min,
+                "drift_direction": self.drift_direction.tolist(), "drift_axis": self.drift_axis.tolist()}
+
+    def episode_truth(self, t_start: float, duration_s: float) -> dict:
+        # The simulator holds a camera still within an episode, so frames render at the start pose; the
+        # end pose says how far the mount crept meanwhile (microns by default).
+        return {"t_start": t_start, "t_end": t_start + duration_s, "T_world_camera_rendered": self.pose(t_start).tolist(),
+                "T_world_camera_start": self.pose(t_start).tolist(),
+                "T_world_camera_end": self.pose(t_start + duration_s).tolist()}
 
 
 def _board_job(args):
-    from demogate.sim.board import BoardSpec, render_board_views
+    """Render one block's calibration captures (fresh process: see capture_session). Returns
+    ({capture name: {purpose, camera, target, t_host, images, joint_positions}}, ground truth)."""
+    from demogate.calibration import invert, scale_intrinsics
+    from demogate.sim.board import BoardSpec, CalibrationRig, FixtureSpec, plan_hand_eye_poses
 
-    params_json, seed, scene_id = args
+    params_json, block, scene_id, times = args
     params = CaptureParams.model_validate_json(params_json)
-    cap = params.capture
-    board = BoardSpec(inner_corners=tuple(cap.calibration.board.inner_corners), square_m=cap.calibration.board.square_m)
-    views = {}
-    for k, (purpose, n_views) in enumerate((("calibration", cap.calibration.board_views),
-                                            ("probe_open", cap.calibration.probe_views),
-                                            ("probe_close", cap.calibration.probe_views))):
-        views[purpose] = [image for image, _pose in render_board_views(
-            params.robot.name, scene_id, n_views, (cap.image.height, cap.image.width), seed=seed * 10 + k,
-            board=board)]
-    return views, camera_truth(params, scene_id)
+    cal = params.capture.calibration
+    board = BoardSpec(inner_corners=tuple(cal.board.inner_corners), square_m=cal.board.square_m)
+    fixture = FixtureSpec(fixture_id=cal.fixture.fixture_id, version=cal.fixture.version,
+                          centre_m=tuple(cal.fixture.centre_m), tilt_deg=cal.fixture.tilt_deg,
+                          yaw_deg=cal.fixture.yaw_deg)
+    T_world_board = fixture.T_world_board()
+    mount = SceneCameraMount(params, block, scene_id, times["mount"])
+    size = (params.capture.image.height * cal.capture_scale, params.capture.image.width * cal.capture_scale)
+    rng = np.random.default_rng([params.capture.seed, block, 31])
+    captures: dict[str, dict] = {}
+    truth: dict = {"captures": {}}
+
+    def scene_capture(name, purpose, n_frames, t):
+        rig.set_scene_camera(mount.pose(t))
+        if not rig.board_in_view("scene", T_world_board):
+            raise RuntimeError(f"fixture board not fully visible from the scene camera of {scene_id}; "
+                               "move capture.calibration.fixture")
+        captures[name] = {"purpose": purpose, "camera": "scene", "target": "fixture_board", "t_host": t,
+                          "images": [rig.render("scene", cal.pixel_noise, rng) for _ in range(n_frames)]}
+        truth["captures"][name] = {"t_host": t, "T_world_camera": mount.pose(t).tolist()}
+
+    with CalibrationRig(params.robot.name, scene_id, board, size) as rig:
+        t = times["intrinsics"]
+        rig.set_scene_camera(mount.pose(t))
+        views = rig.free_board_views(cal.board_views, rng, "scene", cal.pixel_noise)
+        captures["intrinsics_scene"] = {"purpose": "calibration", "camera": "scene", "target": "free_board",
+                                        "t_host": t, "images": [img for img, _ in views]}
+        truth["captures"]["intrinsics_scene"] = {"t_host": t, "T_world_camera": mount.pose(t).tolist(),
+                                                 "T_world_board": [T.tolist() for _, T in views]}
+        rig.place_board(T_world_board)
+        scene_capture("extrinsics_scene", "calibration", cal.fixture_views, times["extrinsics"])
+        # Hand-eye: the scene camera plays no part; the arm visits poses with the fixture in the wrist view.
+        joints = plan_hand_eye_poses(rig, T_world_board, cal.hand_eye_views, rng)
+        images, wrist_poses = [], []
+        for q in joints:
+            rig.set_arm(q)
+            images.append(rig.render("wrist", cal.pixel_noise, rng))
+            wrist_poses.append(rig.T_world_camera("wrist").tolist())
+        T_tcp_wrist = invert(rig.T_world_site("tcp")) @ rig.T_world_camera("wrist")
+        rig.set_arm(rig.home_qpos[rig.arm_qpos_adr])
+        captures["hand_eye_wrist"] = {"purpose": "calibration", "camera": "wrist", "target": "fixture_board",
+                                      "t_host": times["hand_eye"], "images": images,
+                                      "joint_positions": [q.tolist() for q in joints]}
+        truth["captures"]["hand_eye_wrist"] = {"t_host": times["hand_eye"], "T_world_camera": wrist_poses}
+        scene_capture("probe_open", "probe_open", cal.probe_views, times["probe_open"])
+        scene_capture("probe_close", "probe_close", cal.probe_views, times["probe_close"])
+        w, h = params.capture.image.width, params.capture.image.height
+        truth.update({
+            # K at the stream resolution (what episodes record) and at the calibration-capture resolution.
+            "scene": {"K": rig.K("scene").tolist(), "image_size": [size[1], size[0]],
+                      "T_world_camera": mount.pose(times["extrinsics"]).tolist()},
+            "wrist": {"K": rig.K("wrist").tolist(), "image_size": [size[1], size[0]],
+                      "T_gripper_camera": T_tcp_wrist.tolist(), "gripper_frame": "tcp"},
+            "fixture": {"fixture_id": fixture.fixture_id, "version": fixture.version,
+                        "T_world_board": T_world_board.tolist()},
+            "mount": mount.truth(),
+        })
+    for camera in ("scene", "wrist"):
+        K_capture = np.array(truth[camera]["K"])
+        truth[camera]["K_capture"] = truth[camera]["K"]
+        truth[camera]["K"] = scale_intrinsics(K_capture, (size[1], size[0]), (w, h)).tolist()
+    return captures, truth
 
 
-def write_captures(params: CaptureParams, block_id: str, t_host: float, views: dict, out_dir: Path):
-    cap = params.capture
-    captures = []
-    for purpose, images in views.items():
-        capture_id = f"{block_id}_{purpose}"
+def write_captures(params: CaptureParams, block_id: str, operator_id: str, captures: dict, out_dir: Path):
+    """PNG files under calibration/<capture_id>/ and their records; the fixture pose is the surveyed one."""
+    cal = params.capture.calibration
+    from demogate.sim.board import FixtureSpec
+
+    fixture = BoardFixture(
+        fixture_id=cal.fixture.fixture_id, fixture_version=cal.fixture.version,
+        T_world_board=FixtureSpec(centre_m=tuple(cal.fixture.centre_m), tilt_deg=cal.fixture.tilt_deg,
+                                  yaw_deg=cal.fixture.yaw_deg).T_world_board().tolist())
+    records = []
+    for name, capture in captures.items():
+        # Drift probes keep their historical ids (gates and reports name them).
+        capture_id = f"{block_id}_{name}"
         paths = []
-        for i, image in enumerate(images):
+        for i, image in enumerate(capture["images"]):
             rel = f"calibration/{capture_id}/view_{i:02d}.png"
             (out_dir / rel).parent.mkdir(parents=True, exist_ok=True)
             cv2.imwrite(str(out_dir / rel), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
             paths.append(rel)
-        captures.append(CalibrationCapture(capture_id=capture_id, purpose=purpose, camera="scene", images=paths,
-                                           board_inner_corners=tuple(cap.calibration.board.inner_corners),
-                                           board_square_m=cap.calibration.board.square_m, t_host=t_host))
-    return captures
+        records.append(CalibrationCapture(
+            capture_id=capture_id, purpose=capture["purpose"], camera=capture["camera"], images=paths,
+            board_inner_corners=tuple(cal.board.inner_corners), board_square_m=cal.board.square_m,
+            t_host=capture["t_host"], target=capture["target"],
+            fixture=fixture if capture["target"] == "fixture_board" else None,
+            robot_joint_positions=capture.get("joint_positions"), operator=operator_id))
+    return records
 
 
 def coverage_table(plan: list[dict], truths: list[dict], cap: CaptureConfig) -> dict:
@@ -363,29 +573,16 @@ def coverage_table(plan: list[dict], truths: list[dict], cap: CaptureConfig) -> 
             "empty_cells": empty}
 
 
-def camera_truth(params: CaptureParams, scene_id: str) -> dict:
-    """True intrinsics and pose of the scene camera, which calibrate must recover without reading them."""
-    import mujoco
-
-    from demogate.sim.board import board_model_for, camera_intrinsics, camera_pose_world
-
-    cap = params.capture
-    size = (cap.image.height, cap.image.width)
-    model = board_model_for(params.robot.name, scene_id, size)
-    data = mujoco.MjData(model)
-    mujoco.mj_kinematics(model, data)
-    return {"scene": {"K": camera_intrinsics(model, "scene", cap.image.width, cap.image.height).tolist(),
-                      "T_world_camera": camera_pose_world(model, data, "scene").tolist()}}
-
-
 def capture_session(params: CaptureParams, out_dir: Path, truth_dir: Path) -> dict:
     cap = params.capture
     plan = plan_episodes(params)
-    # Episodes are laid on one session timeline (clock drift accumulates across it); 30 s per slot
-    # covers the longest episode plus its reset.
-    starts = [100.0 + 30.0 * i for i in range(len(plan))]
+    starts = episode_starts(plan)
+    schedule = block_schedule(params)
     params_json = params.model_dump_json()
     block_ids = list(dict.fromkeys(item["block_id"] for item in plan))
+    first_item = {bid: next(i for i in plan if i["block_id"] == bid) for bid in block_ids}
+    mounts = {bid: SceneCameraMount(params, it["block"], it["scene"], schedule[it["block"]]["mount"])
+              for bid, it in first_item.items()}
     truths, blocks = [], []
     # Raw records must be byte-identical for the same config and seed. x264 output was seen to
     # depend on what its process had rendered or encoded before, so every video is encoded in a
@@ -397,24 +594,32 @@ def capture_session(params: CaptureParams, out_dir: Path, truth_dir: Path) -> di
         def encode(path, frames, **kwargs):
             encoder.submit(encode_video, path, frames, **kwargs).result()
 
-        for i, (item, t_start, sim) in enumerate(zip(plan, starts, pool.map(
-                _simulate_job, [(params_json, item) for item in plan]))):
-            truths.append(record(params, item, t_start, sim, out_dir, encode))
+        # Each episode renders from the scene camera where the mount has crept to at its start.
+        episodes = pool.map(_simulate_job, [(params_json, item, mounts[item["block_id"]].pose(t).tolist())
+                                            for item, t in zip(plan, starts)])
+        # Calibration captures queue behind the episodes in the same workers.
+        board_jobs = [pool.submit(_board_job, (params_json, it["block"], it["scene"], schedule[it["block"]]))
+                      for it in first_item.values()]
+        for i, (item, t_start, sim) in enumerate(zip(plan, starts, episodes)):
+            truth = record(params, item, t_start, sim, out_dir, encode)
+            truth["scene_camera"] = mounts[item["block_id"]].episode_truth(t_start, truth["duration_s"])
+            truths.append(truth)
             progress("capture_sim", i + 1, len(plan), item["uuid"])
-    with ProcessPoolExecutor(min(cap.workers, len(block_ids)), **fresh) as pool:
-        block_scene = {item["block_id"]: item["scene"] for item in plan}
-        boards = list(pool.map(_board_job, [(params_json, cap.seed + b, block_scene[block_id])
-                                            for b, block_id in enumerate(block_ids)]))
-    for block_id, (views, cameras) in zip(block_ids, boards):
-        items = [(item, t) for item, t in zip(plan, starts) if item["block_id"] == block_id]
-        captures = write_captures(params, block_id, items[0][1] - 10.0, views, out_dir)
-        blocks.append(CollectionBlock(block_id=block_id, episode_uuids=[i["uuid"] for i, _ in items],
-                                      captures=captures))
+        boards = [job.result() for job in board_jobs]
+    cameras_by_block = {}
+    for block_id, (captures, camera_truth) in zip(block_ids, boards):
+        items = [item for item in plan if item["block_id"] == block_id]
+        records = write_captures(params, block_id, first_item[block_id]["operator_id"], captures, out_dir)
+        blocks.append(CollectionBlock(block_id=block_id, episode_uuids=[i["uuid"] for i in items], captures=records))
+        camera_truth["captures"] = {f"{block_id}_{name}": v for name, v in camera_truth["captures"].items()}
+        camera_truth["episodes"] = {t["episode_uuid"]: t["scene_camera"] for t in truths
+                                    if t["episode_uuid"] in {i["uuid"] for i in items}}
+        cameras_by_block[block_id] = camera_truth
     write_model(out_dir / "session.json", SessionRecord(
         session_id=cap.session_id, robot=params.robot.name, task_card_version=params.task.card_version,
         recorder_version=RECORDER_VERSION, blocks=blocks))
     truth_dir.mkdir(parents=True, exist_ok=True)
-    write_json(truth_dir / "session.json", {"cameras_by_block": dict(zip(block_ids, (c for _v, c in boards)))})
+    write_json(truth_dir / "session.json", {"cameras_by_block": cameras_by_block})
     for truth in truths:
         write_json(truth_dir / f"{truth['episode_uuid']}.json", truth)
     coverage = coverage_table(plan, truths, cap)

@@ -93,8 +93,11 @@ def gate_c(store_root: Path, registry_file: Path, robot: RobotConfig, qa: QAConf
                               f"{outside} sent commands put the TCP outside the recorded workspace"
                               + (" of the bounded block" if record.safety_limits.bounded else ""))
         if uuid in registry.quarantined_episodes:
+            trend = next((d for d in registry.drift if uuid in d.quarantined_episodes), None)
+            when = (f"; the drift trend crossed its limit {trend.t_threshold_crossing - trend.t_open:.0f} s into "
+                    f"the block, before this episode ended" if trend and trend.t_threshold_crossing else "")
             findings.flag(uuid, Verdict.QUARANTINE, "closing_probe_failed",
-                          "the block's closing drift probe exceeded its threshold")
+                          "the block's closing drift probe exceeded its threshold" + when)
         rows.append({"episode": uuid[:8], "bounded": bool(record.safety_limits and record.safety_limits.bounded),
                      "max command gap ms": round(command_gap, 1),
                      "max state gap ms": round(state_gap, 1), "safety events": len(record.safety_events)})

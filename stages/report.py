@@ -75,8 +75,14 @@ def build_sections(title: str) -> list[tuple[str, list[list[str]] | str]]:
                      [[e.epoch_id, f"{e.algorithm} ({e.algorithm_version})", f"{e.residual['rms_px']:.3f} px",
                        str(e.validation_poses), str(e.first_episode)[:8], str(e.last_episode)[:8]]
                       for e in registry.epochs]))
-    sections.append(("Drift probes", [["capture", "purpose", "RMS (px)", "threshold", "passed"]] +
-                     [[p.capture_id, p.purpose, f"{p.reprojection_rms_px:.3f}", f"{p.threshold_px}", str(p.passed)]
+    def measured(value, fmt):
+        return "board not found" if value is None else format(value, fmt)
+
+    sections.append(("Drift probes (fixture board against the block's extrinsics epoch)",
+                     [["capture", "purpose", "RMS (px)", "camera moved (mm)", "rotated (deg)", "thresholds", "passed"]] +
+                     [[p.capture_id, p.purpose, measured(p.reprojection_rms_px, ".3f"),
+                       measured(p.translation_delta_mm, ".3f"), measured(p.rotation_delta_deg, ".4f"),
+                       f"{p.threshold_px} px / {p.threshold_mm} mm / {p.threshold_deg} deg", str(p.passed)]
                       for p in registry.probes]))
     for gate in gates:
         sections.append((f"Gate {gate.gate}: {gate.title}", [["check", "passed", "detail"]] +

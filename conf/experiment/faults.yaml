@@ -1,13 +1,18 @@
 # @package _global_
 # One injected defect per class, each on its own episode of the plan (seed 002: >50 mm teleports and a
 # constant ~333 ms encoder delay; seed 003: a permuted 6D/quaternion flatten order). Three episodes per
-# cell give 18 episodes: 14 carry one fault each, the last four stay clean as the quiet case. A truncated
-# video is not in this plan: ingest refuses a truncated raw file outright (tests/stages/test_ingest.py).
+# cell give 18 episodes: 14 carry one fault each. The third block's scene-camera mount is loose (calibration
+# drift within a block): its closing probe fails and the episodes after the estimated crossing are
+# quarantined. The default run is the quiet case. A truncated video is not in this plan: ingest refuses a
+# truncated raw file outright (tests/stages/test_ingest.py).
 # The permutation swaps y and z of tcp_quat: the arm points down at 45 deg yaw, q ~ (0, .707, .707, 0),
 # so swapping x and y would inject nothing.
 # What was injected where is written to data/capture_truth/<episode>.json ("injections").
 capture:
   episodes_per_cell: 3
+  calibration:
+    mount:
+      loose_blocks: [{block: 2, drift_mm_per_min: 0.6, drift_deg_per_min: 0.06}]
   faults:
     - {kind: teleport, episode: 0, stream: joint_state, field: position, channel: 0, offset: 0.3, at_s: 6.0}
     - {kind: unit_error, episode: 1, stream: joint_state, field: position, scale: 57.29578, at_s: 4.0, duration_s: 1.0}

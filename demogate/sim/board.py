@@ -1,10 +1,19 @@
 """Rendered chessboard views for camera calibration, with the ground truth the calibrator should recover.
 
 A chessboard image (white border, `inner_corners` inner corners) is generated as a PNG, loaded as a MuJoCo
-texture on a thin mocap box, and rendered from the `scene` camera at varied poses. Conventions:
+texture on a thin mocap box, and rendered in the cell's own model (robot at home, table, fixture, peg), so
+the calibration images show what the episodes' cameras see. Three kinds of capture are rendered:
 
-- board frame: origin at the board centre, x along the inner-corner columns, y along the rows, z out of the
-  printed face (toward the camera); `board_corner_points` lists the inner corners in this frame, row-major.
+- free-held board at random poses in front of a camera (intrinsics, `render_board_views`);
+- the board on a surveyed stand (`FixtureSpec`) seen by the scene camera (extrinsics, drift probes);
+- the same stand seen by the wrist camera while the arm visits planned joint configurations (hand-eye,
+  `plan_hand_eye_poses`).
+
+Conventions (shared with demogate.calibration, which defines the board frame):
+
+- board frame: origin at the board centre, x along the inner-corner columns, y along the rows toward the
+  printed top, z out of the printed face; `board_corner_points` lists the inner corners row-major from the
+  (-x, +y) corner. The printed top-left square is black.
 - `camera_pose_world` returns T_world_camera in the OpenCV camera convention (x right, y down, z forward),
   not MuJoCo's (which looks along -z with y up), because that is what cv2/pycolmap calibrators estimate.
 - `camera_intrinsics` follows OpenCV pixel coordinates (pixel centres at integer coordinates), so the
@@ -19,15 +28,19 @@ from dataclasses import dataclass
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import cv2  # noqa: E402
+import mink  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
+from demogate.calibration import chessboard_corners, invert, make_transform, rotation  # noqa: E402
 from demogate.sim.scene import (  # noqa: E402
     GROUP_ENV,
+    ROBOT_PREFIX,
     PegSpec,
     RobotSpec,
     SceneSpec,
     SCENES,
+    build_cell,
     build_spec,
     get_robot,
     mat_to_quat,
@@ -53,6 +66,27 @@ class BoardSpec:
         return (c + 2 * self.border_squares) * self.square_m, (r + 2 * self.border_squares) * self.square_m
 
 
+@dataclass(frozen=True)
+class FixtureSpec:
+    """A calibration board on a stand whose pose in the world was surveyed, as a cell's fixture would be.
+
+    The stand is mounted for calibrations and probes only (on locating pins that reproduce its pose), so
+    the episodes' images never show it. Its face is turned `tilt_deg` from straight up toward +x, the side
+    the scene cameras look from, so the scene camera sees it at a moderate angle while the wrist camera can
+    still look down on it from poses the arm reaches."""
+
+    fixture_id: str = "board_stand"
+    version: str = "stand-v1"
+    centre_m: tuple[float, float, float] = (0.20, 0.0, 0.06)  # world
+    tilt_deg: float = 20.0
+    yaw_deg: float = 0.0  # about world z, applied after the tilt
+
+    def T_world_board(self) -> np.ndarray:
+        tilt = rotation([0.0, np.deg2rad(self.tilt_deg), 0.0])
+        yaw = rotation([0.0, 0.0, np.deg2rad(self.yaw_deg)])
+        return make_transform(yaw @ tilt, self.centre_m)
+
+
 def board_image(board: BoardSpec = BoardSpec()) -> np.ndarray:
     """RGB uint8 image of the printed board; the top-left square is black."""
     c, r = board.squares
@@ -74,12 +108,8 @@ def board_png(board: BoardSpec = BoardSpec()) -> bytes:
 
 
 def board_corner_points(board: BoardSpec = BoardSpec()) -> np.ndarray:
-    """(cols*rows, 3) inner-corner coordinates in the board frame, row-major from the (-x, -y) corner."""
-    nc, nr = board.inner_corners
-    xs = (np.arange(nc) - (nc - 1) / 2) * board.square_m
-    ys = (np.arange(nr) - (nr - 1) / 2) * board.square_m
-    gx, gy = np.meshgrid(xs, ys)
-    return np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+    """(cols*rows, 3) inner-corner coordinates in the board frame, row-major from the (-x, +y) corner."""
+    return chessboard_corners(board.inner_corners, board.square_m)
 
 
 def camera_intrinsics(model: mujoco.MjModel, camera: str, width: int, height: int) -> np.ndarray:
@@ -98,6 +128,13 @@ def camera_pose_world(model: mujoco.MjModel, data: mujoco.MjData, camera: str) -
     return T
 
 
+def mujoco_camera_mount(T_world_camera: np.ndarray) -> tuple[float, ...]:
+    """T_world_camera (OpenCV axes) -> (x, y, z, qw, qx, qy, qz) of a MuJoCo camera on the world body,
+    the form `SceneSpec.scene_camera_mount` takes."""
+    quat = mat_to_quat(np.asarray(T_world_camera)[:3, :3] @ _CV_FROM_MJ)
+    return tuple(float(v) for v in (*np.asarray(T_world_camera)[:3, 3], *quat))
+
+
 def _board_model(robot: RobotSpec, scene: SceneSpec, board: BoardSpec, width: int, height: int) -> mujoco.MjModel:
     spec = build_spec(robot, scene, PegSpec())
     spec.visual.global_.offwidth = width
@@ -106,7 +143,8 @@ def _board_model(robot: RobotSpec, scene: SceneSpec, board: BoardSpec, width: in
     img = cv2.cvtColor(cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
     tex = spec.add_texture(name="chessboard", type=mujoco.mjtTexture.mjTEXTURE_2D)
     tex.width, tex.height, tex.nchannel = img.shape[1], img.shape[0], 3
-    # MuJoCo samples 2D textures with v pointing up the face, the image's rows go down: flip rows.
+    # MuJoCo samples 2D textures with v pointing up the face, the image's rows go down: flip rows, so the
+    # printed top lies toward board +y.
     tex.data = np.ascontiguousarray(img[::-1]).tobytes()
     mat = spec.add_material(name="chessboard", specular=0.0, shininess=0.0, emission=0.35)
     mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "chessboard"
@@ -157,22 +195,232 @@ def _random_board_pose(rng, T_wc: np.ndarray, K: np.ndarray, board: BoardSpec, w
     raise RuntimeError("could not place the chessboard inside the camera view")
 
 
-def _board_unoccluded(model, data, T_wc: np.ndarray, T_wb: np.ndarray, board: BoardSpec) -> bool:
-    """True when rays from the camera to every inner corner and outline corner hit the board first."""
-    w, h = board.size_m
-    inset = 0.98
-    outline = np.array([[-w / 2, -h / 2, 0], [w / 2, -h / 2, 0], [w / 2, h / 2, 0], [-w / 2, h / 2, 0]]) * inset
-    pts_b = np.vstack([board_corner_points(board), outline])
-    pts_w = (T_wb[:3, :3] @ pts_b.T).T + T_wb[:3, 3]
-    board_geom = model.geom("board_geom").id
-    origin = T_wc[:3, 3].copy()
-    geomid = np.zeros(1, np.int32)
-    for p in pts_w:
-        vec = p - origin
-        mujoco.mj_ray(model, data, origin, vec, None, 1, -1, geomid)
-        if geomid[0] != board_geom:
+class CalibrationRig:
+    """The cell's model with a chessboard body and the robot at home: renders every calibration capture.
+
+    Images come out at `image_size` (H, W), rendered `supersample` times larger and area-averaged, as a
+    lens and pixel footprint would average: without it the square edges alias into staircases that bias
+    sub-pixel corners. Intrinsics at the output size are exact (`camera_intrinsics(rig.model, ...)` scaled
+    by `rig.K`)."""
+
+    def __init__(self, robot: str | RobotSpec = "panda", scene: str | SceneSpec | None = None,
+                 board: BoardSpec = BoardSpec(), image_size: tuple[int, int] = (480, 640),
+                 supersample: int | None = None):
+        self.robot = get_robot(robot) if isinstance(robot, str) else robot
+        self.scene = SCENES[scene] if isinstance(scene, str) else (scene or SceneSpec())
+        self.board = board
+        self.height, self.width = image_size
+        self.ss = supersample or max(2, int(np.ceil(480 / min(self.height, self.width))))
+        self.model = _board_model(self.robot, self.scene, board, self.width * self.ss, self.height * self.ss)
+        self.data = mujoco.MjData(self.model)
+        # The board model adds only a mocap body, so the cell's home configuration fits its qpos.
+        self.home_qpos = build_cell(self.robot, SceneSpec(), PegSpec()).home_qpos()
+        self.data.qpos[:] = self.home_qpos
+        jids = [self.model.joint(n).id for n in self.robot.model_joint_names]
+        self.arm_qpos_adr = np.array([self.model.jnt_qposadr[j] for j in jids])
+        self.arm_dof_adr = np.array([self.model.jnt_dofadr[j] for j in jids])
+        self._mocap = self.model.body("board").mocapid[0]
+        self._board_geom = self.model.geom("board_geom").id
+        self._env_geoms = {i for i in range(self.model.ngeom) if self.model.geom_group[i] == GROUP_ENV} - {
+            self._board_geom}
+        self._renderer: mujoco.Renderer | None = None
+        self.option = mujoco.MjvOption()
+        # What the episodes draw: environment plus the robot's collision meshes, no sites.
+        self.option.geomgroup[:] = 0
+        self.option.geomgroup[0] = self.option.geomgroup[GROUP_ENV] = 1
+        self.option.sitegroup[:] = 0
+        mujoco.mj_forward(self.model, self.data)
+
+    # -- state -------------------------------------------------------------------------------------
+
+    def K(self, camera: str) -> np.ndarray:
+        return camera_intrinsics(self.model, camera, self.width, self.height)
+
+    def T_world_camera(self, camera: str) -> np.ndarray:
+        return camera_pose_world(self.model, self.data, camera)
+
+    def T_world_site(self, site: str) -> np.ndarray:
+        s = self.data.site(site)
+        return make_transform(s.xmat.reshape(3, 3), s.xpos)
+
+    def set_scene_camera(self, T_world_camera: np.ndarray) -> None:
+        """Move the (world-mounted) scene camera, e.g. to the perturbed pose of a calibration epoch."""
+        cid = self.model.camera("scene").id
+        if self.model.cam_bodyid[cid] != 0:
+            raise ValueError("the scene camera is expected on the world body")
+        pose = mujoco_camera_mount(T_world_camera)
+        self.model.cam_pos[cid] = pose[:3]
+        self.model.cam_quat[cid] = pose[3:]
+        mujoco.mj_forward(self.model, self.data)
+
+    def place_board(self, T_world_board: np.ndarray) -> None:
+        self.data.mocap_pos[self._mocap] = T_world_board[:3, 3]
+        self.data.mocap_quat[self._mocap] = mat_to_quat(T_world_board[:3, :3])
+        mujoco.mj_forward(self.model, self.data)
+
+    def set_arm(self, q: np.ndarray) -> None:
+        self.data.qpos[:] = self.home_qpos
+        self.data.qpos[self.arm_qpos_adr] = q
+        mujoco.mj_forward(self.model, self.data)
+
+    def arm_q(self) -> np.ndarray:
+        return self.data.qpos[self.arm_qpos_adr].copy()
+
+    # -- checks ------------------------------------------------------------------------------------
+
+    def board_in_view(self, camera: str, T_world_board: np.ndarray, margin: float = 0.0125) -> bool:
+        """True when the whole board outline projects inside the image (keeping `margin` of the image
+        size clear at the edges) and nothing hides its corners."""
+        margin_px = max(2.0, margin * min(self.width, self.height))
+        w, h = self.board.size_m
+        outline = np.array([[-w / 2, -h / 2, 0], [w / 2, -h / 2, 0], [w / 2, h / 2, 0], [-w / 2, h / 2, 0]])
+        T_cw = invert(self.T_world_camera(camera))
+        pts_c = (T_cw[:3, :3] @ (T_world_board[:3, :3] @ outline.T + T_world_board[:3, 3:4]) + T_cw[:3, 3:4]).T
+        if np.any(pts_c[:, 2] < 0.05):
             return False
-    return True
+        # The printed face must point at the camera.
+        normal_c = T_cw[:3, :3] @ T_world_board[:3, 2]
+        centre_c = T_cw[:3, :3] @ T_world_board[:3, 3] + T_cw[:3, 3]
+        if np.dot(normal_c, centre_c) >= 0:
+            return False
+        uv = (self.K(camera) @ (pts_c / pts_c[:, 2:3]).T).T[:, :2]
+        if np.any(uv < margin_px) or np.any(uv[:, 0] > self.width - 1 - margin_px) or np.any(
+                uv[:, 1] > self.height - 1 - margin_px):
+            return False
+        return self.board_unoccluded(self.T_world_camera(camera), T_world_board)
+
+    def board_unoccluded(self, T_wc: np.ndarray, T_wb: np.ndarray) -> bool:
+        """True when rays from the camera to every inner corner and outline corner hit the board first."""
+        w, h = self.board.size_m
+        inset = 0.98
+        outline = np.array([[-w / 2, -h / 2, 0], [w / 2, -h / 2, 0], [w / 2, h / 2, 0], [-w / 2, h / 2, 0]]) * inset
+        pts_b = np.vstack([board_corner_points(self.board), outline])
+        pts_w = (T_wb[:3, :3] @ pts_b.T).T + T_wb[:3, 3]
+        origin = T_wc[:3, 3].copy()
+        geomid = np.zeros(1, np.int32)
+        # Only what the cameras draw can occlude (robot collision meshes, environment, board).
+        groups = np.array([1, 0, 1, 0, 0, 0], np.uint8)
+        for p in pts_w:
+            mujoco.mj_ray(self.model, self.data, origin, p - origin, groups, 1, -1, geomid)
+            if geomid[0] != self._board_geom:
+                return False
+        return True
+
+    def robot_touches_environment(self) -> bool:
+        """True when a robot geom penetrates the table, fixture or peg (a pose the arm cannot take)."""
+        robot_geoms = {i for i in range(self.model.ngeom)
+                       if self.model.body(self.model.geom_bodyid[i]).name.startswith(ROBOT_PREFIX)}
+        for c in self.data.contact[: self.data.ncon]:
+            pair = {int(c.geom1), int(c.geom2)}
+            if pair & robot_geoms and pair & self._env_geoms and c.dist < 0:
+                return True
+        return False
+
+    # -- rendering ---------------------------------------------------------------------------------
+
+    def render(self, camera: str, noise_sigma: float = 0.0, rng: np.random.Generator | None = None) -> np.ndarray:
+        """RGB uint8 (H, W, 3); `noise_sigma` adds Gaussian sensor noise (8-bit DN) after area averaging."""
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.model, self.height * self.ss, self.width * self.ss)
+        self._renderer.update_scene(self.data, camera=camera, scene_option=self.option)
+        img = self._renderer.render()
+        if self.ss > 1:
+            # Integer area averaging keeps the pinhole model: K at (W, H) is exact for the result.
+            img = cv2.resize(img, (self.width, self.height), interpolation=cv2.INTER_AREA)
+        if noise_sigma > 0:
+            if rng is None:
+                raise ValueError("sensor noise needs a seeded generator (raw records must be reproducible)")
+            img = np.clip(np.round(img + rng.normal(0.0, noise_sigma, img.shape)), 0, 255).astype(np.uint8)
+        return img.copy()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __enter__(self) -> "CalibrationRig":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- captures ----------------------------------------------------------------------------------
+
+    def free_board_views(self, n_views: int, rng: np.random.Generator, camera: str = "scene",
+                         noise_sigma: float = 0.0) -> list[tuple[np.ndarray, np.ndarray]]:
+        """A hand-held board at `n_views` random poses in front of `camera`: [(image, T_world_board)]."""
+        K, T_wc = self.K(camera), self.T_world_camera(camera)
+        views = []
+        for _ in range(n_views):
+            for _attempt in range(100):
+                T_wb = _random_board_pose(rng, T_wc, K, self.board, self.width, self.height)
+                self.place_board(T_wb)
+                if self.board_unoccluded(T_wc, T_wb):
+                    break
+            else:
+                raise RuntimeError(f"no unoccluded chessboard pose for camera {camera!r}")
+            views.append((self.render(camera, noise_sigma, rng), T_wb))
+        return views
+
+
+def plan_hand_eye_poses(rig: CalibrationRig, T_world_board: np.ndarray, n_poses: int, rng: np.random.Generator,
+                        distance_m: tuple[float, float] = (0.24, 0.36), tilt_deg: tuple[float, float] = (10.0, 35.0),
+                        roll_deg: float = 35.0, max_tries: int = 400) -> list[np.ndarray]:
+    """Arm joint configurations from which the wrist camera sees the whole board, for hand-eye calibration.
+
+    A cell's operator jogs the arm to such poses; here the wrist camera is placed on a cap of viewpoints
+    around the board normal (tilt, azimuth, distance and roll varied, since hand-eye rotation is only
+    observable from rotations about different axes), the gripper pose that puts it there is solved with
+    mink, and a pose is kept when the arm reaches it, touches nothing and no link hides the board."""
+    rig.set_arm(rig.home_qpos[rig.arm_qpos_adr])
+    T_tcp_camera = invert(rig.T_world_site("tcp")) @ rig.T_world_camera("wrist")
+    R_home_camera = rig.T_world_camera("wrist")[:3, :3]
+    centre, normal = T_world_board[:3, 3], T_world_board[:3, 2]
+    in_plane = (T_world_board[:3, 0], T_world_board[:3, 1])
+    config = mink.Configuration(rig.model)
+    frame = mink.FrameTask("tcp", "site", position_cost=1.0, orientation_cost=1.0, lm_damping=1e-3)
+    posture = mink.PostureTask(rig.model, cost=1e-3)
+    posture.set_target(rig.home_qpos)
+    arm_dofs = set(int(a) for a in rig.arm_dof_adr)
+    frozen = [mink.DofFreezingTask(rig.model, dof_indices=[i for i in range(rig.model.nv) if i not in arm_dofs])]
+    limits = [mink.ConfigurationLimit(rig.model)]
+    poses: list[np.ndarray] = []
+    for _ in range(max_tries):
+        if len(poses) == n_poses:
+            break
+        azimuth = rng.uniform(0, 2 * np.pi)
+        axis = np.cos(azimuth) * in_plane[0] + np.sin(azimuth) * in_plane[1]
+        view_dir = rotation(axis * np.deg2rad(rng.uniform(*tilt_deg))) @ normal
+        position = centre + rng.uniform(*distance_m) * view_dir
+        aim = centre + rng.uniform(-0.02, 0.02) * in_plane[0] + rng.uniform(-0.02, 0.02) * in_plane[1]
+        z_cam = (aim - position) / np.linalg.norm(aim - position)
+        # Smallest rotation taking the home optical axis onto the new one keeps the wrist near home, then roll.
+        z_home = R_home_camera[:, 2]
+        cross = np.cross(z_home, z_cam)
+        angle = np.arctan2(np.linalg.norm(cross), np.dot(z_home, z_cam))
+        align = rotation(cross / max(np.linalg.norm(cross), 1e-12) * angle)
+        R_cam = rotation(z_cam * np.deg2rad(rng.uniform(-roll_deg, roll_deg))) @ align @ R_home_camera
+        T_target = make_transform(R_cam, position) @ invert(T_tcp_camera)
+        config.update(rig.home_qpos.copy())
+        frame.set_target(mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(T_target[:3, :3]),
+                                                                T_target[:3, 3]))
+        for _it in range(150):
+            vel = mink.solve_ik(config, [frame, posture], 0.05, solver="daqp", damping=1e-4, limits=limits,
+                                constraints=frozen)
+            config.integrate_inplace(vel, 0.05)
+            err = frame.compute_error(config)
+            if np.linalg.norm(err[:3]) < 5e-4 and np.linalg.norm(err[3:]) < 2e-3:
+                break
+        else:
+            continue
+        rig.set_arm(config.q[rig.arm_qpos_adr])
+        if rig.robot_touches_environment() or not rig.board_in_view("wrist", T_world_board):
+            continue
+        poses.append(rig.arm_q())
+    rig.set_arm(rig.home_qpos[rig.arm_qpos_adr])
+    if len(poses) < n_poses:
+        raise RuntimeError(f"only {len(poses)} of {n_poses} hand-eye poses reachable with the board in view")
+    return poses
 
 
 def render_board_views(
@@ -188,43 +436,9 @@ def render_board_views(
     """Render the board at `n_views` poses. Returns [(RGB uint8 image (H, W, 3), T_world_board 4x4)].
 
     Use `camera_intrinsics(model, camera, W, H)` at the returned image size (not the supersampled one)."""
-    robot = get_robot(robot) if isinstance(robot, str) else robot
-    scene = SCENES[scene] if isinstance(scene, str) else (scene or SceneSpec())
-    height, width = (image_size, image_size) if isinstance(image_size, int) else image_size
-    # Supersample then area-average, as a lens and pixel footprint would: without it, small images alias the
-    # square edges into staircases the corner detectors reject.
-    ss = supersample or max(1, int(np.ceil(480 / min(height, width))))
-    model = _board_model(robot, scene, board, width * ss, height * ss)
-    data = mujoco.MjData(model)
-    mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
-    mujoco.mj_forward(model, data)
-    K = camera_intrinsics(model, camera, width, height)
-    T_wc = camera_pose_world(model, data, camera)
-    rng = np.random.default_rng([seed, 31])
-    opt = mujoco.MjvOption()
-    opt.geomgroup[:] = 0
-    opt.geomgroup[0] = opt.geomgroup[GROUP_ENV] = 1
-    opt.sitegroup[:] = 0
-    mocap = model.body("board").mocapid[0]
-    views = []
-    with mujoco.Renderer(model, height * ss, width * ss) as renderer:
-        for _ in range(n_views):
-            for _attempt in range(100):
-                T_wb = _random_board_pose(rng, T_wc, K, board, width, height)
-                data.mocap_pos[mocap] = T_wb[:3, 3]
-                data.mocap_quat[mocap] = mat_to_quat(T_wb[:3, :3])
-                mujoco.mj_forward(model, data)
-                if _board_unoccluded(model, data, T_wc, T_wb, board):
-                    break
-            else:
-                raise RuntimeError(f"no unoccluded chessboard pose for camera {camera!r}")
-            renderer.update_scene(data, camera=camera, scene_option=opt)
-            img = renderer.render()
-            if ss > 1:
-                # Integer area averaging keeps the pinhole model: K at (W, H) is exact for the result.
-                img = cv2.resize(img, (width, height), interpolation=cv2.INTER_AREA)
-            views.append((img.copy(), T_wb))
-    return views
+    size = (image_size, image_size) if isinstance(image_size, int) else tuple(image_size)
+    with CalibrationRig(robot, scene, board, size, supersample) as rig:
+        return rig.free_board_views(n_views, np.random.default_rng([seed, 31]), camera)
 
 
 def board_model_for(robot: str | RobotSpec = "panda", scene: str | SceneSpec | None = None,
@@ -237,11 +451,15 @@ def board_model_for(robot: str | RobotSpec = "panda", scene: str | SceneSpec | N
 
 __all__ = [
     "BoardSpec",
+    "CalibrationRig",
+    "FixtureSpec",
     "board_corner_points",
     "board_image",
     "board_model_for",
     "board_png",
     "camera_intrinsics",
     "camera_pose_world",
+    "mujoco_camera_mount",
+    "plan_hand_eye_poses",
     "render_board_views",
 ]

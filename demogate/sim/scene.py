@@ -165,6 +165,10 @@ class SceneSpec:
     scene_camera_eye: tuple[float, float, float] = (0.50, -0.50, 0.42)  # world
     scene_camera_target: tuple[float, float, float] = (0.05, 0.0, 0.05)
     scene_camera_fovy_deg: float = 50.0
+    # The scene camera as actually mounted: world position + MuJoCo wxyz quaternion (looks along -z). None:
+    # the designed eye/target look-at. Calibration epochs set it, because a remounted or drifting camera is
+    # not where the drawing says (capture_sim's mount model; demogate.sim.board.mujoco_camera_mount).
+    scene_camera_mount: tuple[float, float, float, float, float, float, float] | None = None
     # Hole fixture and peg bins, in the robot base frame (x forward, y left), metres.
     hole_xy_base: tuple[float, float] = (0.50, 0.15)
     hole_side_m: float = 0.025  # square opening; a 20 mm peg has 2.5 mm clearance per side
@@ -407,11 +411,11 @@ def build_spec(robot: RobotSpec, scene: SceneSpec, peg: PegSpec) -> mujoco.MjSpe
     groot.add_camera(
         name="wrist", pos=list(cam_pos), quat=list(look_at_quat(cam_pos, cam_target, up=side)), fovy=70.0,
     )
-    wb.add_camera(
-        name="scene", pos=list(scene.scene_camera_eye),
-        quat=list(look_at_quat(scene.scene_camera_eye, scene.scene_camera_target)),
-        fovy=scene.scene_camera_fovy_deg,
-    )
+    if scene.scene_camera_mount is None:
+        scene_pos, scene_quat = scene.scene_camera_eye, look_at_quat(scene.scene_camera_eye, scene.scene_camera_target)
+    else:
+        scene_pos, scene_quat = scene.scene_camera_mount[:3], scene.scene_camera_mount[3:]
+    wb.add_camera(name="scene", pos=list(scene_pos), quat=list(scene_quat), fovy=scene.scene_camera_fovy_deg)
 
     for b in spec.bodies:
         if b.name.startswith((ROBOT_PREFIX, GRIPPER_PREFIX)):

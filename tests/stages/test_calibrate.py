@@ -1,29 +1,217 @@
+"""calibrate against capture_sim's ground truth: epochs, accuracy beside the noise floor, drift quarantine.
+
+Thresholds, at the default calibration-capture resolution (5x the 96x96 stream: 480x480, the sensor's
+native resolution; at 96x96 the fixture board is not even detected):
+scene-camera extrinsics < 1 mm / 0.1 deg, wrist hand-eye < 2 mm / 0.2 deg, focal length < 1 %,
+principal point < 0.5 stream px. `python -m benchmarks.calibration_accuracy` prints the figures.
+"""
+
 import json
+import re
 
 import numpy as np
+import pytest
 
+from benchmarks.calibration_accuracy import accuracy
+from demogate import calibration as cal
 from demogate.io import read_model
 from schemas.calibration import CalibrationRegistry
+from tests.helpers import compose_params, copy_project, run_stage
+
+ENTITIES = {"camera.scene.intrinsics", "camera.scene.extrinsics", "camera.wrist.intrinsics", "camera.wrist.hand_eye"}
+# A loose clamp in the only block of a 4-episode session: the mount creeps 0.8 mm and 0.08 deg a minute,
+# so the 1 mm / 0.1 deg probe limits are crossed about 75 s after the extrinsics capture, mid-block.
+LOOSE = {"drift_mm_per_min": 0.8, "drift_deg_per_min": 0.08}
 
 
-def test_every_episode_links_to_an_epoch(tiny_project):
-    registry = read_model(tiny_project / "data/calibration/registry.json", CalibrationRegistry)
+def _registry(project) -> CalibrationRegistry:
+    return read_model(project / "data/calibration/registry.json", CalibrationRegistry)
+
+
+def _truth(project) -> dict:
+    return json.loads((project / "data/capture_truth/session.json").read_text())["cameras_by_block"]
+
+
+@pytest.fixture(scope="module")
+def figures(tiny_project) -> list[dict]:
+    return accuracy(tiny_project)
+
+
+@pytest.fixture(scope="module")
+def loose_mount_project(tmp_path_factory):
+    project = copy_project(tmp_path_factory.mktemp("loose") / "project")
+    compose_params(project, ["experiment=tiny", "capture.roster=[op_alice]", "capture.object_instances=[peg_square_20]",
+                             "capture.episodes_per_cell=4",
+                             "capture.calibration.mount.loose_blocks=[{block:0,drift_mm_per_min:%s,drift_deg_per_min:%s}]"
+                             % (LOOSE["drift_mm_per_min"], LOOSE["drift_deg_per_min"])])
+    for stage in ("capture_sim", "ingest", "calibrate"):
+        run_stage(project, stage)
+    return project
+
+
+def test_every_episode_links_to_every_entity_of_its_block(tiny_project):
+    registry = _registry(tiny_project)
     manifest = json.loads((tiny_project / "data/raw_store/manifest.json").read_text())
     linked = {link.episode_uuid: link.epochs for link in registry.links}
     assert set(linked) == {e["episode_uuid"] for e in manifest["episodes"]}
-    assert all(set(ep.values()) <= registry.epoch_ids() for ep in linked.values())
+    blocks = {e["episode_uuid"]: e["block_id"] for e in manifest["episodes"]}
+    for uuid, epochs in linked.items():
+        assert set(epochs) == ENTITIES and set(epochs.values()) <= registry.epoch_ids()
+        assert all(epoch_id.endswith("@" + blocks[uuid]) for epoch_id in epochs.values())
 
 
 def test_intrinsics_are_estimated_from_the_board(tiny_project):
-    registry = read_model(tiny_project / "data/calibration/registry.json", CalibrationRegistry)
-    truth_by_block = json.loads((tiny_project / "data/capture_truth/session.json").read_text())["cameras_by_block"]
+    registry, truth = _registry(tiny_project), _truth(tiny_project)
+    for epoch in (e for e in registry.epochs if e.entity.endswith(".intrinsics")):
+        camera = epoch.entity.split(".")[1]
+        K, K_true = np.array(epoch.parameters["K"]), np.array(truth[epoch.block_id][camera]["K"])
+        assert epoch.parameters["image_size"] == [96.0, 96.0] and epoch.parameters["capture_image_size"] == [480.0, 480.0]
+        assert abs(K[0, 0] - K_true[0, 0]) / K_true[0, 0] < 0.01, (epoch.epoch_id, K, K_true)
+        assert np.hypot(*(K[:2, 2] - K_true[:2, 2])) < 0.5, (epoch.epoch_id, K, K_true)
+        assert epoch.residual["rms_px"] < 0.2
+
+
+def test_extrinsics_match_truth_within_threshold_beside_the_noise_floor(figures):
+    for row in figures:
+        print({k: round(v, 3) for k, v in row.items() if isinstance(v, float)})
+        assert row["scene_extrinsics_error_mm"] < 1.0 and row["scene_extrinsics_error_deg"] < 0.1, row
+        assert row["hand_eye_error_mm"] < 2.0 and row["hand_eye_error_deg"] < 0.2, row
+        # The floor (true intrinsics, same corners) bounds what a better estimator could gain; the estimated
+        # intrinsics may cost a little above it, never much.
+        assert row["scene_floor_mm"] < 0.5 and row["scene_extrinsics_error_mm"] < row["scene_floor_mm"] + 0.5, row
+        assert row["hand_eye_floor_mm"] < 1.0 and row["hand_eye_error_mm"] < row["hand_eye_floor_mm"] + 1.5, row
+        assert row["scene_extrinsics_rms_px"] < 0.2 and row["hand_eye_rms_px"] < 0.3
+
+
+def test_calibration_epochs_truly_differ_and_each_is_recovered(tiny_project):
+    registry, truth = _registry(tiny_project), _truth(tiny_project)
+    ext = {e.block_id: np.array(e.parameters["T_world_camera"]) for e in registry.epochs
+           if e.entity == "camera.scene.extrinsics"}
+    (a, b) = sorted(ext)[:2]
+    true_a, true_b = (np.array(truth[k]["scene"]["T_world_camera"]) for k in (a, b))
+    true_mm, _ = cal.pose_error(true_a, true_b)
+    est_mm, _ = cal.pose_error(ext[a], ext[b])
+    assert true_mm > 1.0, "the remount between blocks should move the scene camera by millimetres"
+    assert abs(est_mm - true_mm) < 0.5, (est_mm, true_mm)
+
+
+def test_registry_keeps_every_epoch_field(tiny_project):
+    registry = _registry(tiny_project)
+    assert {e.entity for e in registry.epochs} == ENTITIES
     for epoch in registry.epochs:
-        truth = np.array(truth_by_block[epoch.block_id]["scene"]["K"])
-        K = np.array(epoch.parameters["K"])
-        assert epoch.residual["rms_px"] < 1.0
-        # At 96x96 px, 24 views pin the focal length to about +-6% (measured over 10 seeds) and the
-        # principal point to a few pixels; tighter bounds need higher-resolution calibration images.
-        assert abs(K[0, 0] - truth[0, 0]) / truth[0, 0] < 0.08, (K, truth)
-        assert np.hypot(K[0, 2] - truth[0, 2], K[1, 2] - truth[1, 2]) < 6.0, (K, truth)
-        assert epoch.input_sample_hash and epoch.first_episode and epoch.algorithm_version.startswith("opencv")
-    assert registry.probes and all(p.passed for p in registry.probes)
+        assert epoch.algorithm and re.match(r"(opencv|pycolmap)-\d", epoch.algorithm_version)
+        assert re.fullmatch(r"[0-9a-f]{64}", epoch.input_sample_hash) and epoch.input_captures
+        assert epoch.parameters and "rms_px" in epoch.residual
+        assert epoch.validation_poses == len(epoch.validation_pose_records) > 0
+        assert epoch.operator.startswith("op_") and epoch.time > 0
+        assert epoch.first_episode and epoch.last_episode
+    for epoch in (e for e in registry.epochs if e.entity in {"camera.scene.extrinsics", "camera.wrist.hand_eye"}):
+        cov = np.array(epoch.covariance)
+        assert cov.shape == (6, 6) and np.all(np.linalg.eigvalsh(cov) > 0) and len(epoch.covariance_terms) == 6
+        assert 0 < epoch.residual["sigma_translation_mm"] < 1.0 and 0 < epoch.residual["sigma_rotation_deg"] < 0.1
+        assert epoch.depends_on and epoch.settings["fixture_version"]
+    hand_eye = next(e for e in registry.epochs if e.entity == "camera.wrist.hand_eye")
+    assert all(len(v.joint_positions) >= 6 for v in hand_eye.validation_pose_records)
+
+
+def test_a_clean_session_quarantines_nothing(tiny_project):
+    registry = _registry(tiny_project)
+    assert len(registry.probes) == 2 * len(registry.drift) and all(p.passed for p in registry.probes)
+    assert all(p.reprojection_rms_px < 0.3 and p.translation_delta_mm < 0.3 for p in registry.probes)
+    assert not registry.quarantined_episodes and all(d.t_threshold_crossing is None for d in registry.drift)
+
+
+def test_large_drift_quarantines_the_later_episodes_only(loose_mount_project):
+    registry, truth = _registry(loose_mount_project), _truth(loose_mount_project)
+    (trend,) = registry.drift
+    closing = next(p for p in registry.probes if p.purpose == "probe_close")
+    opening = next(p for p in registry.probes if p.purpose == "probe_open")
+    assert opening.passed and not closing.passed and "translation" in closing.failures
+    block = truth[trend.block_id]
+    episodes = sorted((e["t_start"], e["t_end"], uuid) for uuid, e in block["episodes"].items())
+    # True crossing: when the camera's true pose left the limits around its pose at the extrinsics capture.
+    T_epoch = np.array(block["scene"]["T_world_camera"])
+    t_mount, rates = block["mount"]["t_mount"], (block["mount"]["drift_mm_per_min"], block["mount"]["drift_deg_per_min"])
+    t_epoch = next(c["t_host"] for k, c in block["captures"].items() if k.endswith("extrinsics_scene"))
+    assert rates == (LOOSE["drift_mm_per_min"], LOOSE["drift_deg_per_min"]) and t_epoch > t_mount
+    t_true = t_epoch + 60.0 * min(1.0 / rates[0], 0.1 / rates[1])
+    assert abs(trend.t_threshold_crossing - t_true) < 15.0, (trend.t_threshold_crossing, t_true)
+    expected = [uuid for _t0, t1, uuid in episodes if t1 > trend.t_threshold_crossing]
+    assert trend.quarantined_episodes == expected == registry.quarantined_episodes
+    assert episodes[0][2] not in expected and episodes[-1][2] in expected, "only the later episodes"
+    assert trend.first_quarantined_episode == expected[0] and trend.last_quarantined_episode == expected[-1]
+    # Quarantine deletes nothing: the block keeps its epochs and every episode its links.
+    assert {e.entity for e in registry.epochs} == ENTITIES and len(registry.links) == len(episodes)
+    assert trend.translation_rate_mm_per_min == pytest.approx(LOOSE["drift_mm_per_min"], rel=0.3)
+
+
+def test_episodes_render_from_the_camera_pose_at_their_time(loose_mount_project):
+    block = next(iter(_truth(loose_mount_project).values()))
+    rate = block["mount"]["drift_mm_per_min"]
+    starts = []
+    for e in block["episodes"].values():
+        start, end = np.array(e["T_world_camera_start"]), np.array(e["T_world_camera_end"])
+        assert np.allclose(e["T_world_camera_rendered"], e["T_world_camera_start"])
+        moved_mm, _ = cal.pose_error(end, start)
+        assert moved_mm == pytest.approx(rate * (e["t_end"] - e["t_start"]) / 60.0, rel=1e-6)
+        starts.append((e["t_start"], start))
+    (t0, first), (t1, last) = min(starts, key=lambda s: s[0]), max(starts, key=lambda s: s[0])
+    assert cal.pose_error(last, first)[0] == pytest.approx(rate * (t1 - t0) / 60.0, rel=1e-6)
+
+
+def test_the_episode_model_puts_the_scene_camera_where_the_mount_is():
+    from demogate.sim.board import camera_pose_world
+    from demogate.sim.scene import build_cell, get_robot
+    from demogate.stage import load_params
+    from stages.capture_sim import CaptureParams, SceneCameraMount, block_schedule, plan_episodes, sim_spec
+    from tests.helpers import ROOT
+
+    params = load_params(CaptureParams, ROOT / "params.yaml")
+    item = plan_episodes(params)[-1]
+    mount = SceneCameraMount(params, item["block"], item["scene"], block_schedule(params)[item["block"]]["mount"])
+    T = mount.pose(1000.0)
+    assert cal.pose_error(T, mount.T_design)[0] > 0.5  # the remount moved it off the drawing
+    spec = sim_spec(params, item, T)
+    cell = build_cell(get_robot(spec.robot), spec.scene, spec.peg)
+    rendered = camera_pose_world(cell.model, cell.new_data(), "scene")
+    mm, deg = cal.pose_error(rendered, T)
+    assert mm < 1e-6 and deg < 1e-5
+
+
+@pytest.mark.parametrize("edit,key", [
+    (lambda c: c["board"].update(inner_corners=[6, 4]), "capture.calibration.board.inner_corners"),
+    (lambda c: c["mount"].update(loose_blocks=[{"block": 99, "drift_mm_per_min": 1.0, "drift_deg_per_min": 0.1}]),
+     "capture.calibration.mount.loose_blocks"),
+    (lambda c: c.update(capture_scale=0), "capture.calibration.capture_scale"),
+])
+def test_impossible_calibration_captures_are_refused_naming_the_key(tmp_path, edit, key):
+    import yaml
+
+    from demogate.errors import InputError
+    from demogate.stage import load_params
+    from stages.capture_sim import CaptureParams
+    from tests.helpers import ROOT
+
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    edit(params["capture"]["calibration"])
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    with pytest.raises(InputError) as err:
+        load_params(CaptureParams, tmp_path / "params.yaml")
+    assert key in str(err.value)
+
+
+def test_an_altered_capture_image_is_named_and_nothing_is_overwritten(project_copy):
+    from tests.helpers import snapshot
+
+    manifest = json.loads((project_copy / "data/raw_store/manifest.json").read_text())
+    capture = next(c for c in manifest["captures"] if c["capture_id"].endswith("extrinsics_scene"))
+    digest = next(iter(capture["files"].values()))
+    target = project_copy / "data/raw_store/objects" / digest[:2] / digest
+    target.chmod(0o644)
+    target.write_bytes(b"not a png")
+    before = snapshot([project_copy / "data/calibration"])
+    proc = run_stage(project_copy, "calibrate", check=False)
+    assert proc.returncode == 2, proc.stderr
+    assert digest in proc.stderr and f"captures.{capture['capture_id']}.images" in proc.stderr
+    assert "altered" in proc.stderr
+    assert snapshot([project_copy / "data/calibration"]) == before
