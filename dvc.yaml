@@ -25,7 +25,8 @@ stages:
     metrics: [{summaries/calibrate.json: {cache: false}}]
   align:
     cmd: python -m stages.align
-    deps: [stages/align.py, demogate/timeline.py, demogate/clocks.py, schemas, data/raw_store, data/calibration]
+    deps: [stages/align.py, demogate/timeline.py, demogate/clocks.py, demogate/clock_sync.py, demogate/stream_health.py,
+           demogate/video.py, demogate/sim/kinematics.py, demogate/sim/scene.py, schemas, data/raw_store, data/calibration]
     params: [align]
     outs: [data/aligned]
     metrics: [{summaries/align.json: {cache: false}}]

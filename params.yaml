@@ -201,6 +201,7 @@ calibrate:
 align:
   master: camera.wrist
   gripper_method: hold
+  transport_bound_ms: 10.0
   streams:
     camera.scene:
       max_age_ms: 120.0
@@ -208,12 +209,15 @@ align:
     joint_state:
       max_age_ms: 40.0
       stale_age_ms: 20.0
+      detect_frozen: true
     gripper_state:
       max_age_ms: 250.0
       stale_age_ms: 150.0
+      detect_frozen: true
     force:
       max_age_ms: 40.0
       stale_age_ms: 20.0
+      detect_frozen: true
     action.sent:
       max_age_ms: 60.0
       stale_age_ms: 40.0
@@ -223,6 +227,72 @@ align:
     teleop.raw:
       max_age_ms: 40.0
       stale_age_ms: 20.0
+      detect_frozen: true
+  clock_steps:
+    detect: true
+    correct: true
+    min_step_fraction: 0.25
+    noise_factor: 8.0
+    persist_samples: 5
+  clock_sync:
+    enabled: true
+    reference: action.sent
+    search_window_ms: 600.0
+    min_correlation: 0.6
+    max_sigma_ms: 40.0
+    significance_z: 3.0
+    grid_ms: 4.0
+    jackknife_blocks: 8
+    pairs:
+    - stream:
+        name: teleop.raw
+        signal: speed
+        column: axes
+        channels:
+        - 0
+        - 1
+        - 2
+        gate: clutch
+      partner:
+        name: action.mapped
+        signal: speed
+        column: tcp_pos
+      lag_ms: -14.0
+      lag_tolerance_ms: 5.0
+    - stream:
+        name: joint_state
+        signal: tcp_speed
+      partner:
+        name: action.sent
+        signal: speed
+        column: joint_target
+      lag_ms: 82.0
+      lag_tolerance_ms: 30.0
+    - stream:
+        name: gripper_state
+        signal: speed
+        column: width
+      partner:
+        name: action.sent
+        signal: speed
+        column: gripper_target
+      lag_ms: 92.0
+      lag_tolerance_ms: 15.0
+    - stream:
+        name: camera.scene
+        signal: image_motion
+      partner:
+        name: joint_state
+        signal: tcp_speed
+    - stream:
+        name: camera.wrist
+        signal: image_motion
+        image_rows:
+        - 0.0
+        - 0.6
+      partner:
+        name: joint_state
+        signal: tcp_speed
 qa:
   max_camera_drop_fraction: 0.1
   max_gap_ms: 300.0

@@ -1,9 +1,11 @@
 """Resampling streams onto a master timeline: values, ages and masks, vectorised.
 
-Every function takes source event times (already on the episode timeline) and
+Every function takes source event times (already on the episode timeline, sorted) and
 query times and returns, per query, the value, the signed age ``dt = t - t_event``
 of the sample it rests on, and which query times lie outside the source span
-(``pad``). Nothing here invents values outside that span.
+(``pad``). Nothing here invents values outside that span. Each lookup is one
+``searchsorted`` over all query times, so an episode costs O((N + Q) log N), not a
+Python loop per frame.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ class Resampled:
     pad: np.ndarray          # (Q,) query outside the source span
     interpolated: np.ndarray  # (Q,) value synthesised between two samples
     index: np.ndarray        # (Q,) source row the value rests on (-1 where pad)
+    neighbour: np.ndarray | None = None  # (Q,) the other source row an interpolated value uses
 
 
 def _as_2d(values: np.ndarray) -> np.ndarray:
@@ -32,31 +35,53 @@ def resample_hold(t_src: np.ndarray, values: np.ndarray, t_query: np.ndarray) ->
     values = _as_2d(values)
     idx = np.searchsorted(t_src, t_query, side="right") - 1
     pad = idx < 0
-    safe = np.clip(idx, 0, len(t_src) - 1)
-    out = values[safe].copy()
-    out[pad] = np.nan
-    age = np.where(pad, np.nan, t_query - t_src[safe])
-    return Resampled(out, age, pad, np.zeros(len(t_query), bool), np.where(pad, -1, safe))
+    safe = np.maximum(idx, 0)  # searchsorted never passes the end, so only the start needs a guard
+    out = values[safe]
+    age = t_query - t_src[safe]
+    if pad.any():
+        out[pad] = np.nan
+        age[pad] = np.nan
+    index = np.where(pad, -1, safe)
+    return Resampled(out, age, pad, np.zeros(len(t_query), bool), index, index)
 
 
 def resample_linear(t_src: np.ndarray, values: np.ndarray, t_query: np.ndarray) -> Resampled:
-    """Linear interpolation between the bracketing samples; age is that of the older one (conservative)."""
+    """Linear interpolation between the bracketing samples; age is that of the older one (conservative).
+
+    A query within 1 ns of a sample takes that sample as it is (not interpolated).
+    """
     values = _as_2d(values)
+    n = len(t_src)
+    if n < 2:  # nothing to interpolate between: only an exact hit has a value
+        hit = np.abs(t_query - t_src[0]) <= 1e-9 if n else np.zeros(len(t_query), bool)
+        out = np.where(hit[:, None], values[:1], np.nan) if n else np.full((len(t_query), values.shape[1]), np.nan)
+        index = np.where(hit, 0, -1)
+        return Resampled(out, np.where(hit, 0.0, np.nan), ~hit, np.zeros(len(t_query), bool), index, index)
     right = np.searchsorted(t_src, t_query, side="left")
-    pad = (t_query < t_src[0]) | (t_query > t_src[-1])
-    right = np.clip(right, 1, len(t_src) - 1)
+    # np.clip costs several times these two on short arrays; this runs once per stream and episode.
+    np.minimum(right, n - 1, out=right)
+    np.maximum(right, 1, out=right)
     left = right - 1
-    exact_left = np.isclose(t_query, t_src[left], rtol=0, atol=1e-9)
-    exact_right = np.isclose(t_query, t_src[right], rtol=0, atol=1e-9)
-    span = t_src[right] - t_src[left]
-    w = np.where(span > 0, (t_query - t_src[left]) / np.where(span > 0, span, 1), 0.0)
-    w = np.clip(w, 0.0, 1.0)
-    out = values[left] * (1 - w)[:, None] + values[right] * w[:, None]
-    out[pad] = np.nan
-    interpolated = ~(exact_left | exact_right) & ~pad
+    t_left, t_right = t_src[left], t_src[right]
+    pad = (t_query < t_src[0]) | (t_query > t_src[-1])
+    since_left = t_query - t_left
+    span = t_right - t_left
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = since_left / span
+    w[~(span > 0)] = 0.0  # coincident samples: take the left one
+    exact_left = np.abs(since_left) <= 1e-9
+    exact_right = np.abs(t_right - t_query) <= 1e-9
+    v_left = values[left]
+    out = v_left + w[:, None] * (values[right] - v_left)
+    out[exact_right] = values[right[exact_right]]  # an exact hit is the sample itself, to the bit
+    interpolated = ~(exact_left | exact_right | pad)
     rest = np.where(exact_right, right, left)
-    age = np.where(pad, np.nan, t_query - t_src[rest])
-    return Resampled(out, age, pad, interpolated, np.where(pad, -1, rest))
+    age = t_query - t_src[rest]
+    if pad.any():
+        out[pad] = np.nan
+        age[pad] = np.nan
+    index = np.where(pad, -1, rest)
+    return Resampled(out, age, pad, interpolated, index, np.where(interpolated, right, index))
 
 
 def slerp(q0: np.ndarray, q1: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -83,7 +108,7 @@ def resample_slerp(t_src: np.ndarray, quats: np.ndarray, t_query: np.ndarray) ->
     w = np.clip(np.where(span > 0, (t_query - t_src[left]) / np.where(span > 0, span, 1), 0.0), 0, 1)
     out = slerp(quats[left], quats[right], w)
     out[base.pad] = np.nan
-    return Resampled(out, base.age, base.pad, base.interpolated, base.index)
+    return Resampled(out, base.age, base.pad, base.interpolated, base.index, base.neighbour)
 
 
 def resample_nearest(t_src: np.ndarray, t_query: np.ndarray) -> Resampled:
@@ -96,6 +121,22 @@ def resample_nearest(t_src: np.ndarray, t_query: np.ndarray) -> Resampled:
     age = np.where(pad, np.nan, t_query - t_src[pick])
     values = pick[:, None].astype(np.float64)
     return Resampled(values, age, pad, np.zeros(len(t_query), bool), np.where(pad, -1, pick))
+
+
+def resample_frame_hold(t_src: np.ndarray, t_query: np.ndarray, tolerance_s: float) -> Resampled:
+    """The latest frame exposed no later than ``t + tolerance_s``: never a frame from the future.
+
+    With equal-rate cameras the frame of the same instant sits within a residual clock error of
+    t, so a tolerance of half a frame period picks it; when that frame was lost, the previous one
+    stands in (and its age says so) instead of the next one, which would leak the future into a
+    policy's observation.
+    """
+    idx = np.searchsorted(t_src, t_query + tolerance_s, side="right") - 1
+    pad = (idx < 0) | (t_query > t_src[-1] + tolerance_s)
+    safe = np.clip(idx, 0, len(t_src) - 1)
+    age = np.where(pad, np.nan, t_query - t_src[safe])
+    values = safe[:, None].astype(np.float64)
+    return Resampled(values, age, pad, np.zeros(len(t_query), bool), np.where(pad, -1, safe))
 
 
 def repeated_mask(index: np.ndarray) -> np.ndarray:

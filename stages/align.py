@@ -1,55 +1,174 @@
-"""align: put every stream of an episode on the camera-master timeline, with age, uncertainty and masks.
+"""align: put every stream of an episode on the master camera's timeline, with age, uncertainty and masks.
 
-Event times are mapped from each stream's clock domain to the host clock with the
-recorded offset estimate before any resampling. Observations are interpolated
-(linear; rotations by slerp), commands are held (a command stays in force until
-replaced), frames are picked by nearest time. Each stream keeps its own five
-masks (pad, missing, repeated, interpolated, stale); nothing is merged or filled.
+Per episode, in this order:
+
+1. Stamps are mapped from each stream's clock domain to the episode timeline with the sync
+   probe's offset. Duplicate deliveries are dropped; stuck stamps (a sample carrying its
+   predecessor's event time) and lone stamps off the sample grid are not used.
+2. Clock steps are found against each stream's sample grid and undone (a frame drop leaves the
+   grid intact; a jump shifts it; a source pause shows in arrivals too and is left alone).
+3. Residual clock offsets the probe missed are estimated by cross-correlating motion signals
+   (``demogate.clock_sync``) and applied only where significant.
+4. Streams are resampled at the master's frame times: observations linearly (rotations by
+   slerp), commands held, the gripper held or interpolated as configured, camera frames as the
+   latest frame not after the instant. Each stream keeps its five masks, its age and a per-frame
+   uncertainty with its three terms; nothing is merged or filled.
+
+Every episode is processed on its own, so memory is bounded by the largest episode.
 """
 
 from __future__ import annotations
 
+import functools
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
+from demogate import clock_sync as cs
 from demogate.clocks import episode_times
 from demogate.errors import InputError
 from demogate.io import column_array, read_model, read_table, write_json, write_model, write_table
 from demogate.rawstore import RawStore
 from demogate.stage import atomic_outputs, load_params, progress, run_stage
+from demogate.stream_health import stream_health
 from demogate.timeline import (
-    Resampled,
     repeated_mask,
+    resample_frame_hold,
     resample_hold,
     resample_linear,
-    resample_nearest,
     resample_slerp,
 )
-from schemas.aligned import AlignedEpisode, AlignedIndex, StreamAlignment
+from demogate.video import VideoError, decode_video
+from schemas.aligned import (
+    MASK_KINDS,
+    AlignedEpisode,
+    AlignedIndex,
+    ClockStepRecord,
+    ClockSync,
+    StreamAlignment,
+    UncertaintyTerm,
+)
 from schemas.calibration import CalibrationRegistry
 from schemas.common import StrictModel
+from schemas.raw import EpisodeRecord, StreamSpec
+from schemas.streams import expected_streams
 
 STORE = Path("data/raw_store")
 REGISTRY = Path("data/calibration/registry.json")
 OUT = Path("data/aligned")
 SUMMARY = Path("summaries/align.json")
 
-# The aligned episode is cut to the span where every stream has data, so that an
-# exported frame never carries a value from outside its stream (the trim is recorded).
+STREAM_NAMES = tuple(s.name for s in expected_streams(["j0"], {k: 1.0 for k in (
+    "device", "control", "joint_state", "gripper", "force", "camera")}))
+CAMERA_PREFIX = "camera."
+
+
+# ----------------------------------------------------------------------------------------------
+# Configuration
+# ----------------------------------------------------------------------------------------------
 
 
 class StreamAge(StrictModel):
-    max_age_ms: float = Field(gt=0)
-    stale_age_ms: float = Field(gt=0)
+    max_age_ms: float = Field(gt=0, description="beyond it no sample is close enough: missing")
+    stale_age_ms: float = Field(gt=0, description="beyond it (and within max age) a sample is stale")
+    detect_frozen: bool = Field(False, description="a measured stream: a value repeated bit for bit is a "
+                                                   "stuck sensor (commands legitimately repeat)")
+
+    @model_validator(mode="after")
+    def _stale_before_missing(self) -> "StreamAge":
+        if self.stale_age_ms >= self.max_age_ms:
+            raise ValueError(f"stale_age_ms ({self.stale_age_ms}) must be below max_age_ms ({self.max_age_ms})")
+        return self
+
+
+class MotionSource(StrictModel):
+    name: str
+    signal: Literal["speed", "tcp_speed", "image_motion"] = Field(
+        description="speed: norm of a column's rate of change; tcp_speed: TCP speed from joint positions "
+                    "(forward kinematics of the record's robot); image_motion: frame-difference energy")
+    column: str | None = Field(None, description="the column a speed is taken of")
+    channels: list[int] | None = Field(None, description="components of the column (None: all)")
+    gate: str | None = Field(None, description="bool column; motion counts only while it is true (clutch)")
+    image_rows: tuple[float, float] | None = Field(None, description="image_motion: band of the image kept, "
+                                                                      "as fractions of its height")
+
+    @model_validator(mode="after")
+    def _column_matches_signal(self) -> "MotionSource":
+        if self.name not in STREAM_NAMES:
+            raise ValueError(f"unknown stream {self.name!r}; streams: {', '.join(STREAM_NAMES)}")
+        if (self.signal == "speed") != (self.column is not None):
+            raise ValueError("a speed signal names its column; tcp_speed and image_motion take none")
+        if self.signal == "image_motion" and not self.name.startswith(CAMERA_PREFIX):
+            raise ValueError(f"image_motion needs a camera stream, not {self.name}")
+        if self.signal == "tcp_speed" and self.name != "joint_state":
+            raise ValueError("tcp_speed is computed from joint_state positions")
+        if self.image_rows is not None and (self.signal != "image_motion"
+                                            or not 0.0 <= self.image_rows[0] < self.image_rows[1] <= 1.0):
+            raise ValueError("image_rows is a band [top, bottom] of an image_motion signal, 0 <= top < bottom <= 1")
+        return self
+
+    def label(self) -> str:
+        what = self.column if self.signal == "speed" else self.signal
+        return f"{self.name}:{what}" + (f"[{self.channels}]" if self.channels else "") + \
+            (f" rows {self.image_rows}" if self.image_rows else "") + (f" while {self.gate}" if self.gate else "")
+
+
+class ClockPair(StrictModel):
+    stream: MotionSource = Field(description="the stream whose clock is estimated")
+    partner: MotionSource = Field(description="a stream closer to the reference")
+    lag_ms: float = Field(0.0, description="known delay of the stream's motion behind the partner's "
+                                           "(negative: the stream leads)")
+    lag_tolerance_ms: float = Field(0.0, ge=0, description="how well that delay is known")
+
+
+class ClockSyncConfig(StrictModel):
+    enabled: bool
+    reference: str = Field(description="stream whose clock defines the timeline; its domain is never shifted")
+    search_window_ms: float = Field(gt=0)
+    min_correlation: float = Field(gt=0, le=1)
+    max_sigma_ms: float = Field(gt=0, description="a peak less stable than this over the episode is inconclusive")
+    significance_z: float = Field(gt=0)
+    grid_ms: float = Field(gt=0)
+    jackknife_blocks: int = Field(ge=3)
+    pairs: list[ClockPair]
+
+    @model_validator(mode="after")
+    def _pairs_form_a_tree(self) -> "ClockSyncConfig":
+        if self.reference not in STREAM_NAMES:
+            raise ValueError(f"unknown reference stream {self.reference!r}")
+        seen: set[str] = set()
+        later = [p.stream.name for p in self.pairs]
+        for i, pair in enumerate(self.pairs):
+            name = pair.stream.name
+            if name == self.reference:
+                raise ValueError(f"pairs[{i}]: the reference stream {name} is not estimated")
+            if name in seen:
+                raise ValueError(f"pairs[{i}]: {name} is estimated twice")
+            # A partner must already be settled: the reference, an earlier pair, or a stream kept on its probe.
+            if pair.partner.name in later[i:]:
+                raise ValueError(f"pairs[{i}]: partner {pair.partner.name} is estimated by this or a later pair")
+            seen.add(name)
+        return self
+
+
+class ClockStepsConfig(StrictModel):
+    detect: bool
+    correct: bool = Field(description="undo detected clock jumps before alignment (pauses are never undone)")
+    min_step_fraction: float = Field(gt=0, description="of the sample period")
+    noise_factor: float = Field(gt=0)
+    persist_samples: int = Field(ge=2)
 
 
 class AlignConfig(StrictModel):
     master: Literal["camera.wrist", "camera.scene"]
     gripper_method: Literal["hold", "linear"]
+    transport_bound_ms: float = Field(ge=0, description="u_transport of a stream stamped on arrival, not at source")
     streams: dict[str, StreamAge]
+    clock_sync: ClockSyncConfig
+    clock_steps: ClockStepsConfig
 
 
 class AlignParams(StrictModel):
@@ -57,13 +176,18 @@ class AlignParams(StrictModel):
 
 
 def _method(stream: str, cfg: AlignConfig) -> str:
-    if stream.startswith("camera."):
-        return "nearest"
+    if stream.startswith(CAMERA_PREFIX):
+        return "frame_hold"
     if stream.startswith("action.") or stream == "teleop.raw":
-        return "hold"
+        return "hold"  # a command stays in force until replaced
     if stream == "gripper_state":
         return cfg.gripper_method
     return "linear"
+
+
+# ----------------------------------------------------------------------------------------------
+# One stream's trusted samples
+# ----------------------------------------------------------------------------------------------
 
 
 def first_deliveries(table):
@@ -74,103 +198,389 @@ def first_deliveries(table):
     return table if first.all() else table.filter(first)
 
 
+@dataclass
+class PreparedStream:
+    """The samples of one stream that alignment may use, on the episode timeline."""
+
+    spec: StreamSpec
+    file: Path
+    table: object                 # deduplicated rows, trusted ones only, sorted by corrected time
+    seq: np.ndarray
+    t: np.ndarray                 # probe offset and clock-jump corrections applied
+    u_steps: np.ndarray           # per-sample uncertainty added by jump corrections
+    raw_seq: np.ndarray           # every delivered row as recorded (health)
+    raw_arrival: np.ndarray
+    stuck_seq: np.ndarray
+    bad: int
+    steps: list[cs.ClockStep]
+    steps_corrected: bool
+    arrival_stamped: bool
+    correction_s: float = 0.0
+    clock: ClockSync | None = None
+    frozen: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.spec.nominal_rate_hz
+
+    @property
+    def t_corrected(self) -> np.ndarray:
+        return self.t - self.correction_s
+
+
+def frozen_samples(table, spec: StreamSpec) -> np.ndarray:
+    """Samples whose measured value equals their predecessor's bit for bit in any float column.
+
+    A live sensor's noise never repeats exactly; a stuck one keeps publishing its last value
+    with advancing seq and stamps (fault kind ``frozen``).
+    """
+    frozen = np.zeros(table.num_rows, bool)
+    for name, col in spec.columns.items():
+        if col.dtype != "float64":
+            continue
+        v = column_array(table, name).reshape(table.num_rows, -1)
+        # Non-finite runs are a different defect (gate D's), not a reused reading.
+        same = np.all(v[1:] == v[:-1], axis=1) & np.all(np.isfinite(v[1:]), axis=1)
+        frozen[1:] |= same
+    return frozen
+
+
+def prepare_stream(record: EpisodeRecord, spec: StreamSpec, file: Path, cfg: AlignConfig,
+                   detect_frozen: bool) -> PreparedStream:
+    raw = read_table(file)
+    raw_seq = column_array(raw, "seq", file)
+    raw_arrival = column_array(raw, "t_arrival", file) - record.t_start
+    table = first_deliveries(raw)
+    seq = column_array(table, "seq", file)
+    stamps = column_array(table, "t_event", file)
+    arrival = column_array(table, "t_arrival", file) - record.t_start
+    # A table whose event time is its arrival time has no source stamp: transport latency hides in it.
+    arrival_stamped = bool(np.array_equal(stamps, column_array(table, "t_arrival", file)))
+    t = episode_times(record, stamps, spec.clock_domain)
+    stuck = cs.stuck_stamps(seq, stamps)
+    trusted = ~stuck
+    steps: list[cs.ClockStep] = []
+    bad = 0
+    if cfg.clock_steps.detect and trusted.sum() >= 3:
+        idx = np.flatnonzero(trusted)
+        review = cs.review_stamps(seq[idx], t[idx], arrival[idx], 1.0 / spec.nominal_rate_hz,
+                                  cs.StepConfig(cfg.clock_steps.min_step_fraction, cfg.clock_steps.noise_factor,
+                                                cfg.clock_steps.persist_samples))
+        steps = review.steps
+        trusted[idx[review.bad]] = False
+        bad = int(review.bad.sum())
+    u_steps = np.zeros(len(t))
+    if cfg.clock_steps.correct and steps:
+        t, u_steps = cs.remove_clock_jumps(seq, t, steps)
+    keep = np.flatnonzero(trusted)
+    order = keep[np.argsort(t[keep], kind="stable")]  # reordered arrivals are re-sorted by event time
+    frozen = frozen_samples(table, spec) if detect_frozen else np.zeros(table.num_rows, bool)
+    return PreparedStream(
+        spec=spec, file=file, table=table.take(order), seq=seq[order], t=t[order], u_steps=u_steps[order],
+        raw_seq=raw_seq, raw_arrival=raw_arrival, stuck_seq=seq[stuck], bad=bad, steps=steps,
+        steps_corrected=cfg.clock_steps.correct, arrival_stamped=arrival_stamped, frozen=frozen[order])
+
+
+# ----------------------------------------------------------------------------------------------
+# Clock offsets from motion
+# ----------------------------------------------------------------------------------------------
+
+
+@functools.lru_cache(maxsize=4)
+def _forward_kinematics(robot: str):
+    from demogate.sim.kinematics import ForwardKinematics  # builds a MuJoCo model: only when asked
+
+    return ForwardKinematics(robot)
+
+
+def motion_signal(source, stream: PreparedStream, record: EpisodeRecord, store: RawStore, uuid: str) -> cs.MotionSignal:
+    """The motion magnitude a pair correlates; raises ValueError/InputError where it cannot exist."""
+    t, table = stream.t, stream.table
+    if source.signal == "speed":
+        values = column_array(table, source.column, stream.file).reshape(len(t), -1)
+        if source.channels:
+            values = values[:, source.channels]
+        gate = column_array(table, source.gate, stream.file).astype(bool) if source.gate else None
+        return cs.speed_signal(t, values, gate)
+    if source.signal == "tcp_speed":
+        position, _ = _forward_kinematics(record.robot).tcp_pose(column_array(table, "position", stream.file))
+        return cs.speed_signal(t, position)
+    camera = next(c for c in record.cameras if c.stream == source.name)
+    frames = decode_video(store.path(uuid, camera.video_file))
+    index = column_array(table, "frame_index", stream.file)
+    if len(index) and index.max() >= len(frames):
+        raise VideoError(camera.video_file, f"{len(frames)} frames decoded, table indexes frame {index.max()}")
+    return cs.image_motion(frames[index], stream.seq, t, source.image_rows or (0.0, 1.0))
+
+
+def synchronise_clocks(streams: dict[str, PreparedStream], record: EpisodeRecord, store: RawStore, uuid: str,
+                       cfg: ClockSyncConfig) -> None:
+    """Fill every stream's ``correction_s`` and ``clock``.
+
+    A correction belongs to a clock domain, not to a stream: it is decided once per domain (the
+    reference's is zero) and every stream of that domain gets it.
+    """
+    probes = {d.name: d for d in record.clock_domains}
+    reference_domain = record.stream(cfg.reference).clock_domain
+    # domain -> (correction, uncertainty bound, the stream whose pair decided it)
+    settled: dict[str, tuple[float, float, str]] = {
+        reference_domain: (0.0, probes[reference_domain].offset_uncertainty_s, cfg.reference)}
+
+    def clock_of(s: PreparedStream, **kw) -> ClockSync:
+        probe = probes[s.spec.clock_domain]
+        base = dict(clock_domain=probe.name, probe_offset_s=probe.offset_s,
+                    probe_uncertainty_s=probe.offset_uncertainty_s, partner=None, signals=None, expected_lag_s=None,
+                    estimate_s=None, sigma_s=None, correlation=None, threshold_s=None, correction_s=0.0,
+                    uncertainty_s=probe.offset_uncertainty_s)
+        return ClockSync(**{**base, **kw})
+
+    if not cfg.enabled:
+        for s in streams.values():
+            s.clock = clock_of(s, status="disabled", reason="align.clock_sync.enabled is false: the probe stands")
+        return
+    rule = cs.SyncRule(cfg.min_correlation, cfg.significance_z, cfg.max_sigma_ms * 1e-3)
+    signals: dict[str, cs.MotionSignal] = {}  # a signal used by several pairs is computed once
+    decided: dict[str, ClockSync] = {}
+    for pair in cfg.pairs:
+        name = pair.stream.name
+        stream = streams.get(name)
+        if stream is None or stream.spec.clock_domain in settled:
+            continue  # absent, or its clock is already settled (the reference's, or an earlier pair's)
+        estimate, why = None, ""
+        partner = streams.get(pair.partner.name)
+        if partner is None:
+            why = f"partner {pair.partner.name} absent from the raw store"
+        else:
+            try:
+                for src, s in ((pair.stream, stream), (pair.partner, partner)):
+                    if src.label() not in signals:
+                        signals[src.label()] = motion_signal(src, s, record, store, uuid)
+                estimate = cs.estimate_lag(signals[pair.partner.label()], signals[pair.stream.label()],
+                                           cfg.search_window_ms * 1e-3, cfg.grid_ms * 1e-3,
+                                           blocks=cfg.jackknife_blocks)
+            except (InputError, ValueError, KeyError) as exc:
+                why = f"signal unavailable: {exc}"
+        partner_domain = record.stream(pair.partner.name).clock_domain
+        p_corr, p_unc, _ = settled.get(partner_domain, (0.0, probes[partner_domain].offset_uncertainty_s, ""))
+        resolution = 0.5 * max(stream.period_s, partner.period_s if partner else 0.0)
+        d = cs.decide(name, pair.partner.name, estimate, pair.lag_ms * 1e-3, pair.lag_tolerance_ms * 1e-3,
+                      resolution, probes[stream.spec.clock_domain].offset_uncertainty_s, p_corr, p_unc, rule, why)
+        settled[stream.spec.clock_domain] = (d.correction_s, d.uncertainty_s, name)
+        decided[name] = clock_of(stream, status=d.status, partner=pair.partner.name,
+                                 signals=f"{pair.stream.label()} vs {pair.partner.label()}",
+                                 expected_lag_s=pair.lag_ms * 1e-3, estimate_s=d.estimate_s, sigma_s=d.sigma_s,
+                                 correlation=d.correlation, threshold_s=d.threshold_s, correction_s=d.correction_s,
+                                 uncertainty_s=d.uncertainty_s, reason=d.reason)
+    for name, stream in streams.items():
+        domain = stream.spec.clock_domain
+        if name in decided:
+            stream.clock = decided[name]
+        elif domain in settled:
+            correction, bound, by = settled[domain]
+            is_reference = domain == reference_domain
+            stream.clock = clock_of(stream, status="reference" if is_reference else "not_estimated",
+                                    correction_s=correction, uncertainty_s=bound,
+                                    reason=f"clock domain {domain} is settled by {by}"
+                                           + (", the reference" if is_reference else ""))
+        else:
+            stream.clock = clock_of(stream, status="not_estimated",
+                                    reason="no motion pair configured: the probe stands")
+        stream.correction_s = stream.clock.correction_s
+
+
+# ----------------------------------------------------------------------------------------------
+# Resampling one stream at the master frame times
+# ----------------------------------------------------------------------------------------------
+
+
+def _term(values: np.ndarray, kind: str, source: str) -> UncertaintyTerm:
+    finite = values[np.isfinite(values)]
+    return UncertaintyTerm(median_s=float(np.median(finite)) if finite.size else None,
+                           max_s=float(finite.max()) if finite.size else None, kind=kind, source=source)
+
+
+@dataclass
+class MasterFrames:
+    name: str
+    t: np.ndarray
+    u_clock: np.ndarray
+    u_exposure: np.ndarray
+    clock_source: str
+
+
+def resample_stream(s: PreparedStream, master: MasterFrames, cfg: AlignConfig, columns: dict) -> StreamAlignment:
+    name, t = s.spec.name, master.t
+    ages = cfg.streams[name]
+    method = _method(name, cfg)
+    t_src = s.t_corrected
+    if name.startswith(CAMERA_PREFIX):
+        result = resample_frame_hold(t_src, t, 0.5 * s.period_s)
+        idx = column_array(s.table, "frame_index", s.file)
+        columns[f"{name}.frame_index"] = np.where(result.pad, -1, idx[np.maximum(result.index, 0)])
+        # A frame older than half a period is not this instant's frame: an earlier one reused.
+        repeated = (np.abs(np.nan_to_num(result.age)) > 0.5 * s.period_s) | repeated_mask(result.index)
+    else:
+        fields = [(f, c.width) for f, c in s.spec.columns.items() if c.dtype == "float64"]
+        if not fields:
+            raise InputError(s.file, "stream has no float column to align", field="columns")
+        # All columns of a stream share its stamps: one lookup serves them all. Quaternions are
+        # slerped on their own; held commands are held as they are, quaternions included.
+        rotations = [f for f, _ in fields if f.endswith("quat")] if method == "linear" else []
+        stacked = [(f, w) for f, w in fields if f not in rotations]
+        result = None
+        if stacked:
+            values = np.hstack([column_array(s.table, f, s.file).reshape(len(t_src), -1) for f, _ in stacked])
+            result = (resample_hold if method == "hold" else resample_linear)(t_src, values, t)
+            start = 0
+            for f, w in stacked:
+                columns[f"{name}.{f}"] = result.values[:, start:start + w]  # (Q, width), as before
+                start += w
+        for f in rotations:
+            r = resample_slerp(t_src, column_array(s.table, f, s.file), t)
+            columns[f"{name}.{f}"] = r.values
+            result = result or r
+        rest = np.maximum(result.index, 0)
+        other = np.maximum(result.neighbour if result.neighbour is not None else result.index, 0)
+        # A value resting on (or interpolated from) a stuck sensor's copy is a reused value.
+        repeated = ~result.pad & (s.frozen[rest] | (result.interpolated & s.frozen[other]))
+    rest = np.maximum(result.index, 0)  # the source sample each frame rests on (0 where pad: masked)
+    age = np.abs(result.age)
+    missing = ~result.pad & (age > ages.max_age_ms * 1e-3)
+    stale = ~result.pad & ~missing & (age > ages.stale_age_ms * 1e-3)
+    masks = {"pad": result.pad, "missing": missing, "repeated": repeated & ~result.pad,
+             "interpolated": result.interpolated, "stale": stale}
+    for kind in MASK_KINDS:
+        columns[f"{name}.mask.{kind}"] = masks[kind]
+    columns[f"{name}.seq"] = np.where(result.pad, -1, s.seq[rest])
+    columns[f"{name}.age"] = result.age
+    nan = np.where(result.pad, np.nan, 0.0)
+    u_clock = s.clock.uncertainty_s + s.u_steps[rest] + master.u_clock + nan
+    if name.startswith(CAMERA_PREFIX):
+        u_exposure = 0.5 * column_array(s.table, "exposure_s", s.file)[rest] + master.u_exposure + nan
+        exposure_source = f"half the exposure of the {name} frame (exposure_s) + half the master frame's"
+    else:
+        u_exposure = master.u_exposure + nan
+        exposure_source = f"{name} samples are instantaneous; half the master frame's exposure (exposure_s)"
+    transport = cfg.transport_bound_ms * 1e-3 if s.arrival_stamped else 0.0
+    u_transport = transport + nan
+    columns[f"{name}.u_clock"] = u_clock
+    columns[f"{name}.u_exposure"] = u_exposure
+    columns[f"{name}.u_transport"] = u_transport
+    columns[f"{name}.u"] = u_clock + u_exposure + u_transport
+    clock_source = (f"{name}: {s.clock.status} ({s.clock.reason})"
+                    + (f" + {sum(x.kind == 'clock_jump' for x in s.steps)} clock-jump correction(s)"
+                       if s.steps_corrected and any(x.kind == "clock_jump" for x in s.steps) else "")
+                    + f"; master: {master.clock_source}")
+    finite = age[np.isfinite(age)]
+    return StreamAlignment(
+        stream=name, method=method, max_age_s=ages.max_age_ms * 1e-3, stale_age_s=ages.stale_age_ms * 1e-3,
+        offset_s=s.clock.probe_offset_s + s.clock.correction_s, offset_uncertainty_s=s.clock.uncertainty_s,
+        mask_counts={k: int(v.sum()) for k, v in masks.items()},
+        age_p50_s=float(np.median(finite)) if finite.size else 0.0,
+        age_max_s=float(finite.max()) if finite.size else 0.0,
+        clock=s.clock,
+        uncertainty={
+            "clock": _term(u_clock, "bound", clock_source),
+            "exposure": _term(u_exposure, "measured", exposure_source),
+            "transport": _term(u_transport, "bound" if s.arrival_stamped else "none",
+                               f"{name} is stamped on arrival: align.transport_bound_ms" if s.arrival_stamped
+                               else f"{name} is stamped at its source (t_event): transport delay does not enter"),
+        },
+        health=_health(s),
+    )
+
+
+def missing_stream_columns(spec: StreamSpec, n: int, columns: dict) -> None:
+    """A declared stream with no data: its columns exist, every frame masked missing, nothing filled."""
+    name = spec.name
+    if name.startswith(CAMERA_PREFIX):
+        columns[f"{name}.frame_index"] = np.full(n, -1, np.int64)
+    else:
+        for fname, col in spec.columns.items():
+            if col.dtype == "float64":
+                columns[f"{name}.{fname}"] = np.full((n, col.width), np.nan)
+    for kind in MASK_KINDS:
+        columns[f"{name}.mask.{kind}"] = np.full(n, kind == "missing")
+    columns[f"{name}.seq"] = np.full(n, -1, np.int64)
+    for suffix in ("age", "u", "u_clock", "u_exposure", "u_transport"):
+        columns[f"{name}.{suffix}"] = np.full(n, np.nan)
+
+
+def _health(s: PreparedStream):
+    steps = [ClockStepRecord(seq=x.seq, t_s=x.t_s, step_s=x.step_s, uncertainty_s=x.uncertainty_s, kind=x.kind,
+                             corrected=x.kind == "clock_jump" and s.steps_corrected)
+             for x in s.steps]
+    # Latency of the samples used: first arrival (host) minus corrected event time.
+    unique, first = np.unique(s.raw_seq, return_index=True)
+    arrival = s.raw_arrival[first][np.searchsorted(unique, s.seq)]
+    return stream_health(s.raw_seq, s.raw_arrival, s.t_corrected, s.spec.nominal_rate_hz, s.stuck_seq, s.bad, steps,
+                         arrival - s.t_corrected)
+
+
+# ----------------------------------------------------------------------------------------------
+# One episode, all episodes
+# ----------------------------------------------------------------------------------------------
+
+
 def align_episode(store: RawStore, uuid: str, cfg: AlignConfig, epochs: dict[str, str],
                   out_file: Path) -> AlignedEpisode:
     record = store.record(uuid)
-    tables = {s.name: store.path(uuid, s.file) for s in record.streams}
-    loaded = {name: first_deliveries(read_table(path)) for name, path in tables.items()}
+    entry = store.entry(uuid)
+    present = [s for s in record.streams if s.file in entry.files]
+    missing = [s for s in record.streams if s.file not in entry.files]
+    for spec in record.streams:
+        if spec.name != cfg.master and spec.name not in cfg.streams:
+            raise InputError("params.yaml", f"no max age configured for stream {spec.name}", field="align.streams")
+    if cfg.master not in {s.name for s in present}:
+        raise InputError(store.root / "manifest.json", f"episode {uuid} has no {cfg.master} table: "
+                         "the master timeline cannot exist", field="align.master")
+    streams = {spec.name: prepare_stream(record, spec, store.path(uuid, spec.file), cfg,
+                                         cfg.streams[spec.name].detect_frozen if spec.name in cfg.streams else False)
+               for spec in present}
+    for s in streams.values():
+        if len(s.t) < 2:
+            raise InputError(s.file, "fewer than two trusted samples", field="t_event")
+    synchronise_clocks(streams, record, store, uuid, cfg.clock_sync)
 
-    def times(name):
-        spec = record.stream(name)
-        return episode_times(record, column_array(loaded[name], "t_event", tables[name]), spec.clock_domain)
-
-    master_name = cfg.master
-    t_master_all = times(master_name)
-    start = max(times(name)[0] for name in tables)
-    end = min(times(name)[-1] for name in tables)
-    keep = (t_master_all >= start) & (t_master_all <= end)
+    m = streams[cfg.master]
+    t_all = m.t_corrected
+    start = max(s.t_corrected[0] for s in streams.values())
+    end = min(s.t_corrected[-1] for s in streams.values())
+    keep = (t_all >= start) & (t_all <= end)
     if keep.sum() < 2:
-        raise InputError(tables[master_name], "fewer than two master frames inside the span common to all streams",
+        raise InputError(m.file, "fewer than two master frames inside the span common to all streams",
                          field="t_event")
-    t = t_master_all[keep]
-    master_table = loaded[master_name]
+    t = t_all[keep]
+    exposure = column_array(m.table, "exposure_s", m.file)[keep]
+    master = MasterFrames(
+        name=m.spec.name, t=t, u_clock=m.clock.uncertainty_s + m.u_steps[keep], u_exposure=0.5 * exposure,
+        clock_source=f"{m.spec.name}: {m.clock.status} ({m.clock.reason})")
     columns: dict[str, np.ndarray] = {
         "t": t,
         "t_host": t + record.t_start,
-        f"{master_name}.seq": column_array(master_table, "seq")[keep],
-        f"{master_name}.frame_index": column_array(master_table, "frame_index")[keep],
+        f"{m.spec.name}.seq": m.seq[keep],
+        f"{m.spec.name}.frame_index": column_array(m.table, "frame_index", m.file)[keep],
     }
-    master_clock = record.clock(record.stream(master_name).clock_domain)
-    master_exposure = float(np.median(column_array(master_table, "exposure_s")))
-    alignments = [StreamAlignment(stream=master_name, method="master", max_age_s=0.0, stale_age_s=0.0,
-                                  offset_s=master_clock.offset_s,
-                                  offset_uncertainty_s=master_clock.offset_uncertainty_s,
-                                  mask_counts={}, age_p50_s=0.0, age_max_s=0.0)]
+    alignments = [StreamAlignment(
+        stream=m.spec.name, method="master", max_age_s=0.0, stale_age_s=0.0,
+        offset_s=m.clock.probe_offset_s + m.clock.correction_s, offset_uncertainty_s=m.clock.uncertainty_s,
+        mask_counts={}, age_p50_s=0.0, age_max_s=0.0, clock=m.clock,
+        uncertainty={"clock": _term(master.u_clock, "bound", master.clock_source),
+                     "exposure": _term(master.u_exposure, "measured", "half the frame's exposure (exposure_s)"),
+                     "transport": _term(np.zeros(len(t)), "none", "stamped at exposure (t_event)")},
+        health=_health(m))]
     for spec in record.streams:
-        if spec.name == master_name:
+        if spec.name == cfg.master:
             continue
-        if spec.name not in cfg.streams:
-            raise InputError("params.yaml", f"no max age configured for stream {spec.name}", field="align.streams")
-        ages = cfg.streams[spec.name]
-        t_src = times(spec.name)
-        order = np.argsort(t_src, kind="stable")  # reordered arrivals are re-sorted by event time
-        t_src = t_src[order]
-        clock = record.clock(spec.clock_domain)
-        result: Resampled | None = None
-        for field, col in spec.columns.items():
-            if col.dtype not in ("float64",) and not spec.name.startswith("camera."):
-                continue
-            method = _method(spec.name, cfg)
-            if method == "nearest":
-                if field != "frame_index":
-                    continue
-                result = resample_nearest(t_src, t)
-                idx = column_array(loaded[spec.name], field)[order]
-                columns[f"{spec.name}.frame_index"] = np.where(result.pad, -1, idx[np.maximum(result.index, 0)])
-                continue
-            values = column_array(loaded[spec.name], field)[order]
-            if method == "hold":
-                result = resample_hold(t_src, values, t)
-            elif field.endswith("quat"):
-                result = resample_slerp(t_src, values, t)
-            else:
-                result = resample_linear(t_src, values, t)
-            columns[f"{spec.name}.{field}"] = result.values
-        if result is None:
-            continue
-        age = np.abs(result.age)
-        missing = ~result.pad & (age > ages.max_age_ms * 1e-3)
-        stale = ~result.pad & ~missing & (age > ages.stale_age_ms * 1e-3)
-        masks = {
-            "pad": result.pad,
-            "missing": missing,
-            "repeated": repeated_mask(result.index) if spec.name.startswith("camera.") else np.zeros(len(t), bool),
-            "interpolated": result.interpolated,
-            "stale": stale,
-        }
-        for kind, mask in masks.items():
-            columns[f"{spec.name}.mask.{kind}"] = mask
-        exposure = master_exposure / 2 + (master_exposure / 2 if spec.name.startswith("camera.") else 0.0)
-        columns[f"{spec.name}.age"] = result.age
-        columns[f"{spec.name}.u"] = np.full(len(t), clock.offset_uncertainty_s
-                                            + master_clock.offset_uncertainty_s + exposure)
-        finite = age[np.isfinite(age)]
-        alignments.append(StreamAlignment(
-            stream=spec.name, method=_method(spec.name, cfg), max_age_s=ages.max_age_ms * 1e-3,
-            stale_age_s=ages.stale_age_ms * 1e-3, offset_s=clock.offset_s,
-            offset_uncertainty_s=clock.offset_uncertainty_s,
-            mask_counts={k: int(v.sum()) for k, v in masks.items()},
-            age_p50_s=float(np.median(finite)) if finite.size else float("nan"),
-            age_max_s=float(finite.max()) if finite.size else float("nan"),
-        ))
+        if spec.name in streams:
+            alignments.append(resample_stream(streams[spec.name], master, cfg, columns))
+        else:
+            missing_stream_columns(spec, len(t), columns)
     write_table(out_file, columns)
-    entry = store.entry(uuid)
     return AlignedEpisode(
-        episode_uuid=uuid, file=out_file.name, master_stream=master_name, n_frames=len(t),
-        trimmed_frames=int((~keep).sum()),
-        fps=record.stream(master_name).nominal_rate_hz, calibration_epochs=epochs, streams=alignments,
-        raw_hashes=dict(entry.files),
-    )
+        episode_uuid=uuid, file=out_file.name, master_stream=cfg.master, n_frames=len(t),
+        trimmed_frames=int((~keep).sum()), fps=m.spec.nominal_rate_hz, calibration_epochs=epochs,
+        streams=alignments, missing_streams=[s.name for s in missing], raw_hashes=dict(entry.files))
 
 
 def align_all(store_root: Path, registry_file: Path, cfg: AlignConfig, out_dir: Path) -> AlignedIndex:
@@ -190,17 +600,29 @@ def align_all(store_root: Path, registry_file: Path, cfg: AlignConfig, out_dir: 
     return index
 
 
+def summarise(index: AlignedIndex) -> dict:
+    """A few scalars for `dvc exp show`; per-stream detail stays in the index."""
+    out: dict[str, float] = {"episodes": len(index.episodes), "frames": sum(e.n_frames for e in index.episodes)}
+    for kind in MASK_KINDS:
+        out[f"{kind}_frames"] = sum(s.mask_counts.get(kind, 0) for e in index.episodes for s in e.streams)
+    streams = [s for e in index.episodes for s in e.streams]
+    out["drops"] = sum(s.health.drops for s in streams)
+    out["duplicates"] = sum(s.health.duplicates for s in streams)
+    out["reorders"] = sum(s.health.reorders for s in streams)
+    out["clock_jumps"] = sum(1 for s in streams for x in s.health.clock_steps if x.kind == "clock_jump")
+    out["offsets_applied"] = sum(1 for s in streams if s.clock.status == "applied")
+    out["max_abs_offset_applied_ms"] = round(max([abs(s.clock.correction_s) * 1e3 for s in streams] + [0.0]), 3)
+    gaps = [s.health.max_arrival_gap_s for s in streams if s.health.max_arrival_gap_s is not None]
+    out["max_arrival_gap_ms"] = round(max(gaps + [0.0]) * 1e3, 3)
+    out["missing_streams"] = sum(len(e.missing_streams) for e in index.episodes)
+    return out
+
+
 def main() -> None:
     params = load_params(AlignParams)
     with atomic_outputs(OUT, SUMMARY) as (out, summary):
         index = align_all(STORE, REGISTRY, params.align, out)
-        counts = {}
-        for ep in index.episodes:
-            for s in ep.streams:
-                for k, v in s.mask_counts.items():
-                    counts[f"{k}_frames"] = counts.get(f"{k}_frames", 0) + v
-        write_json(summary, {"episodes": len(index.episodes),
-                             "frames": sum(e.n_frames for e in index.episodes), **counts})
+        write_json(summary, summarise(index))
 
 
 if __name__ == "__main__":

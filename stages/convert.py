@@ -119,7 +119,7 @@ def feature_dictionary(joint_names: list[str], cameras: dict[str, tuple[int, int
         "demogate.wrench": ("N|N*m", "tcp", "force.wrench"),
         "demogate.authority": ("code", None, "episode.authority_transitions"),
         "demogate.age": ("s", None, "align: t - t_event per stream"),
-        "demogate.uncertainty": ("s", None, "align: u_clock + u_exposure per stream"),
+        "demogate.uncertainty": ("s", None, "align: u_clock + u_exposure + u_transport per stream"),
         "demogate.t_event": ("s", "host", "align: master frame event time"),
     }
     dictionary = {}
