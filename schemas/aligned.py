@@ -138,8 +138,17 @@ class AlignedEpisode(StrictModel):
         raise KeyError(name)
 
 
+class UnalignedEpisode(StrictModel):
+    """An episode whose data give no timeline (e.g. its master camera was never recorded)."""
+
+    episode_uuid: str
+    code: str
+    detail: str
+
+
 class AlignedIndex(StrictModel):
     schema_version: Literal["demogate.aligned_index/2"] = ALIGNED_SCHEMA
     master_stream: str
     fps: float
     episodes: list[AlignedEpisode]
+    unaligned: list[UnalignedEpisode] = Field(default_factory=list, description="listed, never dropped silently")

@@ -49,6 +49,7 @@ from schemas.aligned import (
     ClockStepRecord,
     ClockSync,
     StreamAlignment,
+    UnalignedEpisode,
     UncertaintyTerm,
 )
 from schemas.calibration import CalibrationRegistry
@@ -522,6 +523,14 @@ def _health(s: PreparedStream):
 # ----------------------------------------------------------------------------------------------
 
 
+class EpisodeNotAlignable(Exception):
+    """This episode's data cannot give a timeline (a property of the episode, not of the stage's input)."""
+
+    def __init__(self, code: str, detail: str):
+        super().__init__(detail)
+        self.code, self.detail = code, detail
+
+
 def align_episode(store: RawStore, uuid: str, cfg: AlignConfig, epochs: dict[str, str],
                   out_file: Path) -> AlignedEpisode:
     record = store.record(uuid)
@@ -532,14 +541,14 @@ def align_episode(store: RawStore, uuid: str, cfg: AlignConfig, epochs: dict[str
         if spec.name != cfg.master and spec.name not in cfg.streams:
             raise InputError("params.yaml", f"no max age configured for stream {spec.name}", field="align.streams")
     if cfg.master not in {s.name for s in present}:
-        raise InputError(store.root / "manifest.json", f"episode {uuid} has no {cfg.master} table: "
-                         "the master timeline cannot exist", field="align.master")
+        raise EpisodeNotAlignable("master_stream_missing",
+                                  f"no {cfg.master} table was recorded: the master timeline cannot exist")
     streams = {spec.name: prepare_stream(record, spec, store.path(uuid, spec.file), cfg,
                                          cfg.streams[spec.name].detect_frozen if spec.name in cfg.streams else False)
                for spec in present}
     for s in streams.values():
         if len(s.t) < 2:
-            raise InputError(s.file, "fewer than two trusted samples", field="t_event")
+            raise EpisodeNotAlignable("stream_untrusted", f"{s.spec.name}: fewer than two trusted samples")
     synchronise_clocks(streams, record, store, uuid, cfg.clock_sync)
 
     m = streams[cfg.master]
@@ -548,8 +557,8 @@ def align_episode(store: RawStore, uuid: str, cfg: AlignConfig, epochs: dict[str
     end = min(s.t_corrected[-1] for s in streams.values())
     keep = (t_all >= start) & (t_all <= end)
     if keep.sum() < 2:
-        raise InputError(m.file, "fewer than two master frames inside the span common to all streams",
-                         field="t_event")
+        raise EpisodeNotAlignable("no_common_span", "fewer than two master frames inside the span common to "
+                                                    "all streams")
     t = t_all[keep]
     exposure = column_array(m.table, "exposure_s", m.file)[keep]
     master = MasterFrames(
@@ -588,14 +597,18 @@ def align_all(store_root: Path, registry_file: Path, cfg: AlignConfig, out_dir: 
     registry = read_model(registry_file, CalibrationRegistry)
     links = {link.episode_uuid: link.epochs for link in registry.links}
     (out_dir / "episodes").mkdir(parents=True, exist_ok=True)
-    episodes = []
+    episodes, unaligned = [], []
     for i, uuid in enumerate(store.episode_uuids):
         if uuid not in links:
             raise InputError(registry_file, f"episode {uuid} has no calibration-epoch link", field="links")
-        episodes.append(align_episode(store, uuid, cfg, links[uuid], out_dir / "episodes" / f"{uuid}.parquet"))
+        try:
+            episodes.append(align_episode(store, uuid, cfg, links[uuid], out_dir / "episodes" / f"{uuid}.parquet"))
+        except EpisodeNotAlignable as why:
+            # One episode without a timeline must not stop a session: it is listed, and split excludes it.
+            unaligned.append(UnalignedEpisode(episode_uuid=uuid, code=why.code, detail=why.detail))
         progress("align", i + 1, len(store.episode_uuids), uuid)
     fps = episodes[0].fps if episodes else 0.0
-    index = AlignedIndex(master_stream=cfg.master, fps=fps, episodes=episodes)
+    index = AlignedIndex(master_stream=cfg.master, fps=fps, episodes=episodes, unaligned=unaligned)
     write_model(out_dir / "index.json", index)
     return index
 

@@ -84,6 +84,13 @@ def check_episode(store: RawStore, uuid: str, qa: QAConfig, findings: Findings, 
         elif drops:
             findings.flag(uuid, Verdict.QUARANTINE, "sequence_gap", f"{spec.name}: {drops} samples missing")
         row[f"{spec.name} reorder"] = reorder
+        if reorder:
+            # A congested camera link reorders frames (seed 001); any other stream arriving out of order
+            # means its log cannot be replayed in arrival order.
+            camera = spec.name.startswith("camera.")
+            findings.flag(uuid, Verdict.CONDITIONAL if camera else Verdict.QUARANTINE,
+                          "camera_reordered" if camera else "reordered_delivery",
+                          f"{spec.name}: {reorder} samples arrived after a later one")
         if duplicates:
             row[f"{spec.name} duplicates"] = duplicates
         if spec.name == "action.sent":

@@ -81,6 +81,11 @@ def replay_episode(table, fk: ForwardKinematics, qa: QAConfig, uuid: str, findin
         findings.flag(uuid, Verdict.QUARANTINE, "impossible_velocity", f"{peak_speed:.2f} rad/s measured")
     pos, _quat = fk.tcp_pose(q[finite])
     jumps = np.linalg.norm(np.diff(pos, axis=0), axis=1) * 1e3 if len(pos) > 1 else np.zeros(0)
+    # Across a gap in the master timeline the arm moves for several frame periods: that is the gap's
+    # finding (long_gap), not a teleport.
+    t_finite = t[finite]
+    consecutive = np.diff(t_finite) <= 1.5 * float(np.median(dt)) if dt.size else np.zeros(0, bool)
+    jumps = jumps[consecutive] if jumps.size else jumps
     peak_jump = float(jumps.max()) if jumps.size else 0.0
     if peak_jump > qa.teleport_mm:
         findings.flag(uuid, Verdict.QUARANTINE, "teleport", f"{peak_jump:.0f} mm in one frame")
@@ -98,6 +103,21 @@ def replay_episode(table, fk: ForwardKinematics, qa: QAConfig, uuid: str, findin
     row.update({"peak joint speed rad/s": round(peak_speed, 3), "peak TCP jump mm": round(peak_jump, 1),
                 "tracking RMS rad": round(tracking_rms, 4), "tracking lag s": round(lag_s, 3)})
     return row
+
+
+def clock_findings(episode, findings: Findings) -> None:
+    """Align's clock repairs are facts about the cell: a jump is unexplained time, an offset an unmodelled delay."""
+    uuid = episode.episode_uuid
+    for s in episode.streams:
+        for step in s.health.clock_steps:
+            if step.kind == "clock_jump":
+                findings.flag(uuid, Verdict.REJECT, "clock_jump",
+                              f"{s.stream}: stamps stepped {step.step_s * 1e3:+.0f} ms at seq {step.seq} while "
+                              f"arrivals kept pace (corrected in the aligned copy: {step.corrected})")
+        if s.clock.status == "applied":
+            findings.flag(uuid, Verdict.CONDITIONAL, "clock_offset_corrected",
+                          f"{s.stream}: {s.clock.correction_s * 1e3:+.0f} ms found by cross-correlation against "
+                          f"{s.clock.partner} and removed; the sync probe does not see this delay")
 
 
 def replay_raw(store: RawStore, uuid: str, fk: ForwardKinematics, qa: QAConfig, findings: Findings) -> dict:
@@ -144,6 +164,8 @@ def gate_d(aligned_dir: Path, store_root: Path, robot: RobotConfig, qa: QAConfig
     rows = [replay_episode(read_table(aligned_dir / "episodes" / e.file), fk, qa, e.episode_uuid, findings)
             for e in index.episodes]
     raw_rows = [replay_raw(store, e.episode_uuid, fk, qa, findings) for e in index.episodes]
+    for episode in index.episodes:
+        clock_findings(episode, findings)
     findings.check("shadow_joint_limits", all(
         r.code != "sent_outside_joint_limits" for v in findings.verdicts() for r in v.reasons),
         "every sent command lies inside the kinematic model's joint limits")

@@ -58,7 +58,7 @@ def unit_of(store: RawStore, index: AlignedIndex, uuid: str, unit: str) -> str:
     if unit == "episode":
         return uuid
     if unit == "calibration_epoch":
-        epochs = next(e.calibration_epochs for e in index.episodes if e.episode_uuid == uuid)
+        epochs = next((e.calibration_epochs for e in index.episodes if e.episode_uuid == uuid), {})
         return "|".join(sorted(epochs.values()))
     return str(getattr(store.record(uuid), unit))
 
@@ -89,8 +89,12 @@ def make_split(name: str, spec: SplitSpec, seed: int, admitted: list[str], exclu
 def split_all(store_root: Path, aligned_file: Path, gate_files: list[Path], cfg: SplitConfig) -> list[SplitManifest]:
     store = RawStore(store_root)
     index = read_model(aligned_file, AlignedIndex)
-    uuids = [e.episode_uuid for e in index.episodes]
+    unaligned = {e.episode_uuid: e for e in index.unaligned}
+    uuids = [e.episode_uuid for e in index.episodes] + list(unaligned)
     verdicts = combined_verdicts([ingest_as_gate(store.manifest), *read_gates(gate_files)], uuids)
+    for uuid, why in unaligned.items():  # no timeline, nothing to train on, whatever the gates say
+        verdict, reasons = verdicts[uuid]
+        verdicts[uuid] = (Verdict.REJECT, [*reasons, f"align:{why.code}"])
     admitted = [u for u in uuids if verdicts[u][0] == Verdict.PASS]
     excluded = [Exclusion(episode_uuid=u, verdict=verdicts[u][0].value, reasons=verdicts[u][1])
                 for u in uuids if verdicts[u][0] != Verdict.PASS]

@@ -388,3 +388,30 @@ def test_impossible_align_configs_are_refused_naming_the_key(tmp_path, edit, key
     with pytest.raises(InputError) as err:
         load_params(AlignParams, path)
     assert key in str(err.value)
+
+
+def test_an_episode_without_its_master_camera_is_listed_unaligned_and_split_rejects_it(project_copy):
+    from schemas.split import SplitManifest
+
+    path = project_copy / "data/raw_store/manifest.json"
+    path.chmod(0o644)
+    manifest = json.loads(path.read_text())
+    victim = manifest["episodes"][0]
+    for name in ("camera.wrist.parquet", "camera.wrist.mp4"):
+        victim["files"].pop(name)
+    victim["missing_streams"] = ["camera.wrist"]
+    victim["findings"] = [{"code": "missing_modality", "stream": "camera.wrist", "field": None,
+                           "file": "camera.wrist.parquet", "rows": 0, "first_row": None,
+                           "message": "camera.wrist declared, not recorded", "verdict": "conditional"}]
+    victim["verdict"] = "conditional"
+    victim["reasons"] = [{"code": "missing_modality", "detail": "camera.wrist declared, not recorded"}]
+    path.write_text(json.dumps(manifest))
+    run_stage(project_copy, "align")
+    index = read_model(project_copy / "data/aligned/index.json", AlignedIndex)
+    assert [(u.episode_uuid, u.code) for u in index.unaligned] == [(victim["episode_uuid"], "master_stream_missing")]
+    assert victim["episode_uuid"] not in {e.episode_uuid for e in index.episodes} and index.episodes
+    run_stage(project_copy, "split")
+    split = read_model(project_copy / "data/splits/split_in_domain.json", SplitManifest)
+    excluded = {e.episode_uuid: e for e in split.excluded}
+    assert excluded[victim["episode_uuid"]].verdict == "reject"
+    assert "align:master_stream_missing" in excluded[victim["episode_uuid"]].reasons

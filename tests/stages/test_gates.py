@@ -23,7 +23,10 @@ def test_clean_run_passes_every_gate(tiny_project):
     for gate in "abcde":
         report = _report(tiny_project, gate)
         assert report.passed and all(c.passed for c in report.checks), (gate, report.checks)
-    assert all(v.verdict == Verdict.PASS for v in _report(tiny_project, "b").episodes)
+    # The quiet case of the corruption suite: no gate gives a clean episode anything but pass.
+    false_verdicts = {(gate, v.episode_uuid[:8], tuple(r.code for r in v.reasons))
+                      for gate in "abcd" for v in _report(tiny_project, gate).episodes if v.verdict != Verdict.PASS}
+    assert not false_verdicts
 
 
 def test_gate_a_golden_samples_and_matrix(tiny_project):
