@@ -23,14 +23,20 @@ def write_model(path: str | Path, model: BaseModel) -> None:
     path.write_text(model.model_dump_json(indent=2) + "\n")
 
 
-def read_model(path: str | Path, model: type[M]) -> M:
+def read_json(path: str | Path):
+    """Parsed JSON, or an InputError naming the file when it is absent or not JSON."""
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "file not found")
     try:
-        data = json.loads(path.read_text())
+        return json.loads(path.read_text())
     except json.JSONDecodeError as exc:
         raise InputError(path, f"not valid JSON ({exc})") from exc
+
+
+def read_model(path: str | Path, model: type[M]) -> M:
+    path = Path(path)
+    data = read_json(path)
     try:
         return model.model_validate(data)
     except ValidationError as exc:

@@ -8,7 +8,7 @@ import shutil
 from pathlib import Path
 
 from demogate.errors import InputError
-from demogate.io import read_model, sha256_file
+from demogate.io import read_json, read_model, sha256_file
 from schemas.imported import (
     IMPORTED_EPISODE_SCHEMA,
     IMPORTED_SESSION_SCHEMA,
@@ -27,12 +27,7 @@ SESSION_MODELS = {RAW_SESSION_SCHEMA: SessionRecord, IMPORTED_SESSION_SCHEMA: Im
 
 
 def _schema_of(path: Path, models: dict) -> type:
-    if not path.is_file():
-        raise InputError(path, "file not found")
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise InputError(path, f"not valid JSON ({exc})") from exc
+    data = read_json(path)
     version = data.get("schema_version") if isinstance(data, dict) else None
     if version not in models:
         raise InputError(path, f"unknown schema_version {version!r}; expected one of {sorted(models)}",
