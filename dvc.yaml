@@ -93,7 +93,7 @@ stages:
     metrics: [{metrics/evaluate.json: {cache: false}}]
   report:
     cmd: python -m stages.report
-    deps: [stages/report.py, schemas, data/release, data/release_lineage.json, data/calibration, data/splits,
+    deps: [stages/report.py, demogate/corruption_table.py, schemas, data/release, data/release_lineage.json, data/calibration, data/splits,
            reports/gates/gate_a.json, reports/gates/gate_b.json, reports/gates/gate_c.json, reports/gates/gate_d.json,
            reports/gates/gate_e.json, metrics/train.json, metrics/evaluate.json]
     params: [report]

@@ -12,6 +12,7 @@ import importlib.metadata
 import json
 from pathlib import Path
 
+from demogate.corruption_table import DETECTIONS
 from demogate.io import read_model, write_json
 from demogate.stage import atomic_outputs, load_params, run_stage
 from schemas.calibration import CalibrationRegistry
@@ -93,6 +94,10 @@ def build_sections(title: str) -> list[tuple[str, list[list[str]] | str]]:
         reasons = [f"{g.gate}:{r.code}" for g, v in zip(gates, per_gate) if v for r in v.reasons]
         verdict_rows.append([uuid[:8]] + [v.verdict.value if v else "-" for v in per_gate] + ["; ".join(reasons)])
     sections.append(("Verdicts", verdict_rows))
+    sections.append(("Corruption suite: which gate fails each defect class (tests/stages/test_corruption_suite.py)",
+                     [["defect", "gate", "verdict", "reason", "injected by"]] +
+                     [[d.defect, d.gate, d.verdict.value if d.verdict else "stage error naming the file",
+                       d.reason, d.injected_by] for d in DETECTIONS]))
     sections.append(("Splits", [["manifest", "question", "holdout unit", "train", "test", "excluded",
                                  "overlap audit", "query hash"]] +
                      [[s.name, s.question, s.holdout_unit, str(len(s.train)), str(len(s.test)), str(len(s.excluded)),

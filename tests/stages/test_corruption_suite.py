@@ -1,7 +1,7 @@
 """The corruption suite: every defect class capture_sim injects is failed by its gate, with its verdict and reason.
 
 One run of `experiment=faults` (one class per episode, plus a loose scene-camera mount in the third
-block) through ingest, calibrate, align and gates A-D. The expected table is the one in the README;
+block) through ingest, calibrate, align and gates A-D. The expected table is demogate/corruption_table.py (printed in the README and the release report);
 the clean tiny run (tests/stages/test_gates.py) is the quiet case.
 """
 
@@ -12,28 +12,12 @@ from pathlib import Path
 
 import pytest
 
+from demogate.corruption_table import STREAM_FAULTS
 from demogate.io import read_model
 from schemas.common import Verdict
 from schemas.gates import GateReport
 from tests.helpers import compose_params, copy_project, run_stage
 
-# class -> (gate, verdict, reason code). The gate is the first that decides in seed 000's diagnosis order.
-EXPECTED = {
-    "nan": ("ingest", Verdict.QUARANTINE, "non_finite"),
-    "inf": ("ingest", Verdict.QUARANTINE, "non_finite"),
-    "unit_error": ("ingest", Verdict.QUARANTINE, "value_out_of_range"),
-    "timestamp_duplicate": ("ingest", Verdict.QUARANTINE, "event_time_repeated"),
-    "missing_modality": ("ingest", Verdict.CONDITIONAL, "missing_modality"),
-    "sign_flip": ("A", Verdict.REJECT, "mapping_mismatch"),
-    "channel_permutation": ("A", Verdict.REJECT, "ik_target_mismatch"),
-    "clock_offset": ("B", Verdict.QUARANTINE, "arrival_before_event"),
-    "reorder": ("B", Verdict.QUARANTINE, "reordered_delivery"),
-    "clock_jump": ("D", Verdict.REJECT, "clock_jump"),
-    "frame_drop": ("D", Verdict.QUARANTINE, "long_gap"),
-    "teleport": ("D", Verdict.QUARANTINE, "teleport_native_rate"),
-    "velocity_spike": ("D", Verdict.QUARANTINE, "impossible_velocity_native_rate"),
-    "frozen": ("D", Verdict.QUARANTINE, "frozen_stream"),
-}
 SEVERITY = [Verdict.PASS, Verdict.CONDITIONAL, Verdict.QUARANTINE, Verdict.REJECT]
 
 
@@ -69,7 +53,8 @@ def test_every_injected_class_is_failed_by_its_gate_with_its_verdict_and_reason(
     table = []
     for uuid, kinds in injected.items():
         for kind in kinds:
-            gate, verdict, code = EXPECTED[kind]
+            expected = STREAM_FAULTS[kind]
+            gate, verdict, code = expected.gate, expected.verdict, expected.reason
             got, codes = verdicts[gate][uuid]
             table.append((kind, gate, verdict.value, got.value, code in codes))
             assert code in codes and SEVERITY.index(got) >= SEVERITY.index(verdict), (kind, gate, got, codes)
@@ -77,7 +62,7 @@ def test_every_injected_class_is_failed_by_its_gate_with_its_verdict_and_reason(
     print("\nclass | gate | expected | got | reason found")
     for row in sorted(table):
         print(" | ".join(map(str, row)))
-    assert seen == set(EXPECTED)  # the study injects every class the table names
+    assert seen == set(STREAM_FAULTS)  # the study injects every stream fault class the table names
 
 
 @pytest.mark.slow
