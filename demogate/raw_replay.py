@@ -40,8 +40,9 @@ def first_deliveries(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 
 
 def load_stream(path, spec) -> dict[str, np.ndarray]:
+    """seq, the event stamp and every float column of one stored stream, as first deliveries."""
     table = read_table(path)
-    names = ["seq", *[c for c, col in spec.columns.items() if col.dtype == "float64"]]
+    names = ["seq", "t_event", *[c for c, col in spec.columns.items() if col.dtype == "float64"]]
     return first_deliveries({n: column_array(table, n, path) for n in names})
 
 

@@ -22,7 +22,7 @@ from demogate.clocks import episode_times
 from demogate.gatekit import Findings, write_gate
 from demogate.interface_replay import replay_interface
 from demogate.io import column_array, read_model, read_table
-from demogate.raw_replay import first_deliveries, frozen, joint_motion, load_stream, non_finite
+from demogate.raw_replay import frozen, joint_motion, load_stream, non_finite
 from demogate.rawstore import RawStore
 from demogate.qa_params import QAConfig
 from demogate.sim.kinematics import ForwardKinematics
@@ -137,10 +137,7 @@ def replay_raw(store: RawStore, uuid: str, fk: ForwardKinematics, qa: QAConfig, 
                               qa.teleport_mm * 1e-3):
             findings.flag(uuid, Verdict.QUARANTINE, f"{f.code}_native_rate", f.detail)
     if "action.sent" in streams:
-        path = store.path(uuid, record.stream("action.sent").file)
-        table = read_table(path)
-        sent = first_deliveries({c: column_array(table, c, path) for c in
-                                 ("seq", "t_event", "deadline", "joint_target", "gripper_target", "t_ack")})
+        sent = streams["action.sent"]  # already read above: seq, t_event and every float column
         t_ack_host = episode_times(record, sent["t_ack"], "controller") + record.t_start
         interface = replay_interface(sent, t_ack_host, qa.max_command_age_ms * 1e-3)
         if interface.round_trip_mismatches:
