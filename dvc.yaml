@@ -25,34 +25,34 @@ stages:
     metrics: [{summaries/calibrate.json: {cache: false}}]
   align:
     cmd: python -m stages.align
-    deps: [stages/align.py, demogate/timeline.py, demogate/clocks.py, demogate/clock_sync.py, demogate/stream_health.py,
+    deps: [stages/align.py, demogate/imported_align.py, demogate/timeline.py, demogate/clocks.py, demogate/clock_sync.py, demogate/stream_health.py,
            demogate/video.py, demogate/sim/kinematics.py, demogate/sim/scene.py, schemas, data/raw_store, data/calibration]
     params: [align]
     outs: [data/aligned]
     metrics: [{summaries/align.json: {cache: false}}]
   gate_a:
     cmd: python -m stages.gate_a
-    deps: [stages/gate_a.py, demogate/gatekit.py, demogate/parity.py, demogate/golden, demogate/mapping_replay.py,
+    deps: [stages/gate_a.py, demogate/gatekit.py, demogate/imported_qa.py, demogate/validator_selftest.py, demogate/faults.py, demogate/parity.py, demogate/golden, demogate/mapping_replay.py,
            demogate/raw_replay.py, demogate/sim, schemas, data/raw_store, data/calibration]
     params: [robot, qa]
     outs: [{reports/gates/gate_a.json: {cache: false}}]
     metrics: [{summaries/gate_a.json: {cache: false}}]
   gate_b:
     cmd: python -m stages.gate_b
-    deps: [stages/gate_b.py, demogate/gatekit.py, demogate/event_timeline.py, demogate/clocks.py, schemas,
+    deps: [stages/gate_b.py, demogate/gatekit.py, demogate/imported_qa.py, demogate/validator_selftest.py, demogate/faults.py, demogate/event_timeline.py, demogate/clocks.py, schemas,
            data/raw_store]
     params: [qa]
     outs: [{reports/gates/gate_b.json: {cache: false}}]
     metrics: [{summaries/gate_b.json: {cache: false}}]
   gate_c:
     cmd: python -m stages.gate_c
-    deps: [stages/gate_c.py, demogate/gatekit.py, demogate/sim, schemas, data/raw_store, data/calibration]
+    deps: [stages/gate_c.py, demogate/gatekit.py, demogate/imported_qa.py, demogate/sim, schemas, data/raw_store, data/calibration]
     params: [robot, qa]
     outs: [{reports/gates/gate_c.json: {cache: false}}]
     metrics: [{summaries/gate_c.json: {cache: false}}]
   gate_d:
     cmd: python -m stages.gate_d
-    deps: [stages/gate_d.py, demogate/gatekit.py, demogate/raw_replay.py, demogate/interface_replay.py,
+    deps: [stages/gate_d.py, demogate/gatekit.py, demogate/imported_qa.py, demogate/validator_selftest.py, demogate/faults.py, demogate/raw_replay.py, demogate/interface_replay.py,
            demogate/clocks.py, demogate/sim, schemas, data/aligned, data/raw_store]
     params: [robot, qa]
     outs: [{reports/gates/gate_d.json: {cache: false}}]

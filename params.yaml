@@ -293,6 +293,9 @@ align:
       partner:
         name: joint_state
         signal: tcp_speed
+  imported:
+    max_age_periods: 1.5
+    stale_age_periods: 0.75
 qa:
   max_camera_drop_fraction: 0.1
   max_gap_ms: 300.0

@@ -21,8 +21,10 @@ class Findings:
     def flag(self, uuid: str, verdict: Verdict, code: str, detail: str) -> None:
         self._found[uuid].append((verdict, Reason(code=code, detail=detail)))
 
-    def check(self, name: str, passed: bool, detail: str, **measured) -> None:
-        self.checks.append(CheckResult(name=name, passed=bool(passed), detail=detail, measured=measured))
+    def check(self, name: str, passed: bool, detail: str, blocking: bool = False, **measured) -> None:
+        """``blocking``: a promotion rule; its failure fails the gate whatever ``must_pass`` says."""
+        self.checks.append(CheckResult(name=name, passed=bool(passed), detail=detail, measured=measured,
+                                       blocks_promotion=blocking))
 
     def verdicts(self) -> list[EpisodeVerdict]:
         out = []
@@ -32,11 +34,12 @@ class Findings:
                                       reasons=[r for _, r in found]))
         return out
 
-    def report(self, gate: str, title: str, tables: dict | None = None, must_pass: bool = False) -> GateReport:
+    def report(self, gate: str, title: str, tables: dict | None = None, must_pass: bool = False,
+               not_applicable: list | None = None) -> GateReport:
         """``must_pass``: checks whose failure rejects promotion fail the gate as a whole."""
-        passed = all(c.passed for c in self.checks) if must_pass else True
+        passed = all(c.passed for c in self.checks if must_pass or c.blocks_promotion)
         return GateReport(gate=gate, title=title, checks=self.checks, episodes=self.verdicts(), passed=passed,
-                          tables=tables or {})
+                          tables=tables or {}, not_applicable=list(not_applicable or []))
 
 
 def write_gate(report: GateReport, report_path: Path, summary_path: Path) -> None:

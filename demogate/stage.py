@@ -21,6 +21,7 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from demogate.errors import InputError
+from schemas.common import NOT_APPLICABLE_FILE, StageNotApplicable
 
 PARAMS_FILE = "params.yaml"
 EXIT_BAD_INPUT = 2
@@ -141,3 +142,23 @@ def run_stage(name: str, main: Callable[[], None]) -> None:
 def progress(stage: str, done: int, total: int, what: str = "") -> None:
     """One line per unit of work on stderr: DVC shows it live, logs stay greppable."""
     print(f"[{stage}] {done}/{total} {what}".rstrip(), file=sys.stderr, flush=True)
+
+
+def write_not_applicable(out_dir: Path, stage: str, reason: str, cause: str) -> StageNotApplicable:
+    """Mark a stage's output directory as intentionally empty (see ``schemas.common.StageNotApplicable``)."""
+    record = StageNotApplicable(stage=stage, reason=reason, cause=cause)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / NOT_APPLICABLE_FILE).write_text(record.model_dump_json(indent=2) + "\n")
+    print(f"{stage}: not applicable: {reason}", file=sys.stderr)
+    return record
+
+
+def read_not_applicable(directory: Path) -> StageNotApplicable | None:
+    """The record an upstream stage left instead of its output, or None where it produced one."""
+    path = Path(directory) / NOT_APPLICABLE_FILE
+    if not path.is_file():
+        return None
+    try:
+        return StageNotApplicable.model_validate_json(path.read_text())
+    except ValidationError as exc:
+        raise validation_error(path, exc) from exc

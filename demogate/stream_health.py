@@ -93,3 +93,33 @@ def stream_health(seq: np.ndarray, t_arrival: np.ndarray, t_event: np.ndarray, n
         latency_p95_s=float(np.percentile(finite_latency, 95)) if finite_latency.size else None,
         arrived_before_event=int(np.sum(finite_latency < 0)),
     )
+
+
+def timestamp_health(t_event: np.ndarray, nominal_rate_hz: float) -> StreamHealth:
+    """Health of a stream that carries event times only (an imported source: no seq, no arrivals).
+
+    Without sequence numbers a drop shows only as a gap in event time: a gap of ``k`` periods
+    (rounded) between sorted distinct stamps counts ``k - 1`` missing samples, and ``drop_ranges``
+    lists, per gap, the indices (in that sorted order) of the samples before and after it. Repeated stamps count as duplicates, stamps earlier than
+    their predecessor as reorders. What needs arrival times is None, not zero.
+    """
+    t = np.asarray(t_event, np.float64)
+    period = 1.0 / nominal_rate_hz
+    step = np.diff(t)
+    duplicates = np.flatnonzero(step == 0) + 1
+    reordered = np.flatnonzero(step < 0) + 1
+    # Gaps on the sorted distinct stamps: a reversed pair is a reorder, not a drop.
+    grid = np.unique(t)
+    missing = np.maximum(np.rint(np.diff(grid) / period).astype(np.int64) - 1, 0)
+    gaps = np.flatnonzero(missing > 0)
+    return StreamHealth(
+        basis="t_event", nominal_rate_hz=nominal_rate_hz, deliveries=int(len(t)),
+        samples=int(len(np.unique(t))),
+        inter_arrival_p50_s=None, inter_arrival_p95_s=None, inter_arrival_p99_s=None, max_arrival_gap_s=None,
+        max_event_gap_s=float(np.diff(np.sort(t)).max()) if len(t) > 1 else None,
+        drops=int(missing.sum()), drop_ranges=[[int(i), int(i) + 1] for i in gaps],
+        duplicates=int(len(duplicates)), duplicate_seq=[int(i) for i in duplicates],
+        reorders=int(len(reordered)), reordered_seq=[int(i) for i in reordered],
+        stuck_stamps=0, stuck_ranges=[], bad_stamps=0, clock_steps=[],
+        latency_p50_s=None, latency_p95_s=None, arrived_before_event=0,
+    )

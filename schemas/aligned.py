@@ -43,6 +43,10 @@ class ClockStepRecord(StrictModel):
 class StreamHealth(StrictModel):
     """Seed 000 section 1.1 for one stream of one episode; None where undefined (too few samples)."""
 
+    basis: Literal["seq", "t_event"] = Field(
+        "seq", description="seq: counted from sequence numbers and arrival times as recorded; t_event: the "
+                           "source recorded neither (imported), so drops, duplicates and reorders are read "
+                           "from event-time gaps, repeats and reversals, and arrival figures are None")
     nominal_rate_hz: float
     deliveries: int = Field(description="rows in the raw table, duplicate deliveries included")
     samples: int = Field(description="distinct sequence numbers delivered")
@@ -76,7 +80,7 @@ class ClockSync(StrictModel):
 
     clock_domain: str
     probe_offset_s: float = Field(description="the recorder's sync-probe estimate, applied first")
-    probe_uncertainty_s: float
+    probe_uncertainty_s: float | None = Field(description="None: unknown (an imported source states none)")
     status: ClockStatus = Field(
         description="reference: the reference stream's clock; applied: a cross-correlation offset was "
                     "applied; not_significant: estimated, within its doubt, not applied; inconclusive: no "
@@ -90,7 +94,8 @@ class ClockSync(StrictModel):
     correlation: float | None
     threshold_s: float | None = Field(description="|estimate| had to exceed this to be applied")
     correction_s: float = Field(description="subtracted from the probe-mapped stamps (own + partner's)")
-    uncertainty_s: float = Field(description="bound on the remaining clock error of this stream")
+    uncertainty_s: float | None = Field(description="bound on the remaining clock error of this stream; None: "
+                                                     "unknown (an imported source states none)")
     reason: str
 
 
@@ -99,7 +104,8 @@ class UncertaintyTerm(StrictModel):
 
     median_s: float | None
     max_s: float | None
-    kind: Literal["measured", "bound", "none"]
+    kind: Literal["measured", "bound", "none", "unknown"] = Field(
+        description="unknown: the source did not record what the term needs (imported recordings)")
     source: str = Field(description="where the number comes from")
 
 
@@ -109,7 +115,7 @@ class StreamAlignment(StrictModel):
     max_age_s: float
     stale_age_s: float
     offset_s: float = Field(description="total offset applied: probe estimate + correction, s")
-    offset_uncertainty_s: float = Field(description="bound on the remaining clock error, s")
+    offset_uncertainty_s: float | None = Field(description="bound on the remaining clock error, s; None: unknown")
     mask_counts: dict[str, int]
     age_p50_s: float
     age_max_s: float

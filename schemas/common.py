@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 from enum import StrEnum
+from typing import Literal
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, Field
 
 
 class StrictModel(BaseModel):
@@ -75,3 +76,18 @@ class Provenance(StrEnum):
     CONVERTED = "converted"
     MAPPED = "mapped"
     UNKNOWN = "unknown"
+
+
+NOT_APPLICABLE_SCHEMA = "demogate.stage_not_applicable/1"
+NOT_APPLICABLE_FILE = "NOT_APPLICABLE.json"
+
+
+class StageNotApplicable(StrictModel):
+    """Written in place of a stage's output when its input gives it nothing to do (e.g. no episode of an
+    imported session is admitted to a split): the stage ran, and says why it produced nothing. A later
+    stage that finds this record in its input writes its own, naming the cause, instead of failing."""
+
+    schema_version: Literal["demogate.stage_not_applicable/1"] = NOT_APPLICABLE_SCHEMA
+    stage: str
+    reason: str
+    cause: str = Field(description="the input that made it so: an upstream record or the stage's own finding")

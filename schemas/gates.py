@@ -7,6 +7,7 @@ from typing import Literal
 from pydantic import Field, model_validator
 
 from schemas.common import StrictModel, Verdict
+from schemas.imported import NotApplicable
 
 GATE_SCHEMA = "demogate.gate_report/1"
 
@@ -33,6 +34,7 @@ class CheckResult(StrictModel):
     passed: bool
     detail: str
     measured: dict[str, float | int | str] = Field(default_factory=dict)
+    blocks_promotion: bool = Field(False, description="a failure fails the gate as a whole (promotion rule)")
 
 
 class GateReport(StrictModel):
@@ -43,6 +45,9 @@ class GateReport(StrictModel):
     episodes: list[EpisodeVerdict]
     passed: bool
     tables: dict[str, list[dict]] = Field(default_factory=dict, description="named tables for the report")
+    not_applicable: list[NotApplicable] = Field(
+        default_factory=list, description="checks this gate could not run on these episodes, and why (imported "
+                                          "recordings lack what they read); reported, never faked")
 
     def verdict_of(self, episode_uuid: str) -> EpisodeVerdict | None:
         for verdict in self.episodes:

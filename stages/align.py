@@ -30,6 +30,7 @@ from pydantic import Field, model_validator
 from demogate import clock_sync as cs
 from demogate.clocks import episode_times
 from demogate.errors import InputError
+from demogate.imported_align import ImportedNotAlignable, align_imported
 from demogate.io import column_array, read_model, read_table, write_json, write_model, write_table
 from demogate.rawstore import RawStore
 from demogate.stage import atomic_outputs, load_params, progress, run_stage
@@ -54,6 +55,7 @@ from schemas.aligned import (
 )
 from schemas.calibration import CalibrationRegistry
 from schemas.common import StrictModel
+from schemas.imported import ImportedEpisodeRecord
 from schemas.raw import EpisodeRecord, StreamSpec
 from schemas.streams import expected_streams
 
@@ -163,6 +165,19 @@ class ClockStepsConfig(StrictModel):
     persist_samples: int = Field(ge=2)
 
 
+class ImportedAlignConfig(StrictModel):
+    """Ages for streams of imported recordings, in their own sample periods (no per-stream budget exists)."""
+
+    max_age_periods: float = Field(gt=0)
+    stale_age_periods: float = Field(gt=0)
+
+    @model_validator(mode="after")
+    def _stale_before_missing(self) -> "ImportedAlignConfig":
+        if self.stale_age_periods >= self.max_age_periods:
+            raise ValueError("stale_age_periods must be below max_age_periods")
+        return self
+
+
 class AlignConfig(StrictModel):
     master: Literal["camera.wrist", "camera.scene"]
     gripper_method: Literal["hold", "linear"]
@@ -170,6 +185,7 @@ class AlignConfig(StrictModel):
     streams: dict[str, StreamAge]
     clock_sync: ClockSyncConfig
     clock_steps: ClockStepsConfig
+    imported: ImportedAlignConfig
 
 
 class AlignParams(StrictModel):
@@ -537,6 +553,8 @@ def align_episode(store: RawStore, uuid: str, cfg: AlignConfig, epochs: dict[str
     entry = store.entry(uuid)
     present = [s for s in record.streams if s.file in entry.files]
     missing = [s for s in record.streams if s.file not in entry.files]
+    if isinstance(record, ImportedEpisodeRecord):
+        return _align_imported_episode(store, uuid, record, present, missing, cfg, epochs, out_file)
     for spec in record.streams:
         if spec.name != cfg.master and spec.name not in cfg.streams:
             raise InputError("params.yaml", f"no max age configured for stream {spec.name}", field="align.streams")
@@ -592,6 +610,21 @@ def align_episode(store: RawStore, uuid: str, cfg: AlignConfig, epochs: dict[str
         streams=alignments, missing_streams=[s.name for s in missing], raw_hashes=dict(entry.files))
 
 
+def _align_imported_episode(store: RawStore, uuid: str, record: ImportedEpisodeRecord, present, missing,
+                            cfg: AlignConfig, epochs: dict[str, str], out_file: Path) -> AlignedEpisode:
+    """Imported streams carry event times only: see ``demogate.imported_align``."""
+    try:
+        episode, columns = align_imported(
+            record, {s.name: store.path(uuid, s.file) for s in present}, cfg.master, cfg.imported.max_age_periods,
+            cfg.imported.stale_age_periods, epochs, dict(store.entry(uuid).files), out_file.name)
+    except ImportedNotAlignable as why:
+        raise EpisodeNotAlignable(why.code, why.detail) from why
+    for spec in missing:
+        missing_stream_columns(spec, episode.n_frames, columns)
+    write_table(out_file, columns)
+    return episode
+
+
 def align_all(store_root: Path, registry_file: Path, cfg: AlignConfig, out_dir: Path) -> AlignedIndex:
     store = RawStore(store_root)
     registry = read_model(registry_file, CalibrationRegistry)
@@ -608,7 +641,8 @@ def align_all(store_root: Path, registry_file: Path, cfg: AlignConfig, out_dir: 
             unaligned.append(UnalignedEpisode(episode_uuid=uuid, code=why.code, detail=why.detail))
         progress("align", i + 1, len(store.episode_uuids), uuid)
     fps = episodes[0].fps if episodes else 0.0
-    index = AlignedIndex(master_stream=cfg.master, fps=fps, episodes=episodes, unaligned=unaligned)
+    master = episodes[0].master_stream if episodes else cfg.master  # imported: the camera the source has
+    index = AlignedIndex(master_stream=master, fps=fps, episodes=episodes, unaligned=unaligned)
     write_model(out_dir / "index.json", index)
     return index
 

@@ -19,7 +19,15 @@ from demogate.errors import InputError
 from demogate.io import column_array, read_model, read_table, sha256_file, sha256_json, write_json, write_model
 from demogate.lerobot_io import AlignedEpisodeFrames, build_features, write_dataset
 from demogate.rawstore import RawStore
-from demogate.stage import atomic_outputs, load_params, progress, read_params, run_stage
+from demogate.stage import (
+    atomic_outputs,
+    load_params,
+    progress,
+    read_not_applicable,
+    read_params,
+    run_stage,
+    write_not_applicable,
+)
 from demogate.verdicts import combined_verdicts, read_gates
 from demogate.video import decode_video
 from schemas.aligned import MASK_KINDS, AlignedIndex
@@ -222,6 +230,12 @@ def git_state() -> tuple[str, bool]:
 def main() -> None:
     params = load_params(ConvertParams)
     with atomic_outputs(OUT, LINEAGE, SUMMARY) as (out, lineage, summary):
+        upstream = read_not_applicable(SPLITS)
+        if upstream is not None:
+            record = write_not_applicable(out, "convert", upstream.reason, cause="split")
+            lineage.write_text(record.model_dump_json(indent=2) + "\n")
+            write_json(summary, {"episodes": 0, "frames": 0, "version": "none"})
+            return
         manifest, n_frames = convert(params, out)
         commit, dirty = git_state()
         write_model(lineage, ReleaseLineage(version=manifest.version, parent_version=manifest.parent_version,

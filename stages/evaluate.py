@@ -7,6 +7,7 @@ and recorded sent joint targets both go through the robot's forward kinematics.
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,8 +17,8 @@ from demogate.errors import InputError
 from demogate.io import read_model, write_json, write_model
 from demogate.policy import predict_actions
 from demogate.sim.kinematics import ForwardKinematics
-from demogate.stage import atomic_outputs, load_params, progress, run_stage
-from schemas.common import StrictModel
+from demogate.stage import atomic_outputs, load_params, progress, read_not_applicable, run_stage
+from schemas.common import StageNotApplicable, StrictModel
 from schemas.config import RobotConfig
 from schemas.metrics import EvalMetrics, OfflineMetrics
 from schemas.release import ReleaseManifest
@@ -95,6 +96,13 @@ def evaluate(params: EvaluateParams) -> tuple[EvalMetrics, dict]:
 def main() -> None:
     params = load_params(EvaluateParams)
     with atomic_outputs(METRICS, DETAIL) as (metrics, detail_path):
+        upstream = read_not_applicable(MODEL)
+        if upstream is not None:  # no checkpoint: nothing is evaluated, and the metrics file says why
+            record = StageNotApplicable(stage="evaluate", reason=upstream.reason, cause="train")
+            print(f"evaluate: not applicable: {record.reason}", file=sys.stderr)
+            metrics.write_text(record.model_dump_json(indent=2) + "\n")
+            write_json(detail_path, record.model_dump(mode="json"))
+            return
         result, detail = evaluate(params)
         write_model(metrics, result)
         write_json(detail_path, detail)

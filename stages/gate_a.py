@@ -5,6 +5,10 @@ rotation encodings, safety projection): units, sign and ordering (one small
 positive input per axis moves only the expected base axis), saturation below, at
 and beyond a joint limit with the expected rejection codes, and round trips.
 A failing golden check rejects promotion: units or frames are unclear.
+
+Before its verdicts count, the mapping replay is run on corrupted copies of one clean episode
+(``demogate.validator_selftest``); a fixture it misses fails the gate (promotion rule).
+Imported recordings get the checks their data support (``demogate.imported_qa``).
 """
 
 from __future__ import annotations
@@ -15,17 +19,19 @@ from pathlib import Path
 import numpy as np
 
 from demogate.gatekit import Findings, write_gate
+from demogate.imported_qa import GATE_A_NOT_APPLICABLE, contract_findings, is_imported, not_applicable
 from demogate.io import column_array, read_model, read_table
 from demogate.mapping_replay import ik_consistency, replay_mapping
-from demogate.raw_replay import first_deliveries
 from demogate.parity import GOLDEN_VERSION, compare_to_dump, load_dump, run_processors
 from demogate.qa_params import QAConfig
+from demogate.raw_replay import first_deliveries
 from demogate.rawstore import RawStore
 from demogate.sim import mapper
 from demogate.sim.kinematics import ForwardKinematics
 from demogate.sim.safety import SafetyLimits, SafetyProjection
 from demogate.stage import atomic_outputs, load_params, run_stage
 from demogate.validate import contract_streams
+from demogate.validator_selftest import Fixture, clean_episode, mid, record_selftest, run_selftest
 from schemas.calibration import CalibrationRegistry
 from schemas.common import StrictModel, Verdict
 from schemas.config import RobotConfig
@@ -153,6 +159,16 @@ def mapping_checks(store: RawStore, uuid: str, record, fk: ForwardKinematics, ma
             "IK max deg": round(float(np.rad2deg(ik.max_rotation_error_rad)), 3)}
 
 
+# Corrupted fixtures of a clean episode the mapping replay must fail (demogate.validator_selftest).
+MAPPING_FIXTURES = [
+    Fixture("sign_flip", "teleop.raw", "mapping_mismatch",
+            lambda d: {"kind": "sign_flip", "field": "axes", "channel": 1} | mid(d)),
+    # The arm points down at 45 deg yaw, q ~ (0, .707, .707, 0): swapping y and z changes the target.
+    Fixture("channel_permutation", "action.mapped", "ik_target_mismatch",
+            lambda d: {"kind": "channel_permutation", "field": "tcp_quat", "channels": [0, 1, 3, 2]}),
+]
+
+
 def gate_a(store_root: Path, registry_file: Path, robot: RobotConfig, qa: QAConfig):
     store = RawStore(store_root)
     registry = read_model(registry_file, CalibrationRegistry)
@@ -164,17 +180,23 @@ def gate_a(store_root: Path, registry_file: Path, robot: RobotConfig, qa: QAConf
     fk = ForwardKinematics(robot.name)
     replayer = mapper.Mapper(fk.cell)
     mapping_rows = []
+    imported = False
     for uuid in store.episode_uuids:
         record = store.record(uuid)
         first_record = first_record or record
-        mapping_rows.append(mapping_checks(store, uuid, record, fk, replayer, qa, findings))
-        expected = contract_streams(record)
-        for spec in record.streams:
-            if spec.columns != expected[spec.name].columns or spec.clock_domain != expected[spec.name].clock_domain:
-                findings.flag(uuid, Verdict.REJECT, "units_or_frames_unclear",
-                              f"{spec.name} declares a dictionary that differs from the contract")
+        if is_imported(record):
+            # A foreign recording: its own dictionary, as far as the source states it (demogate.imported_qa).
+            imported = True
+            contract_findings(record, findings)
+        else:
+            mapping_rows.append(mapping_checks(store, uuid, record, fk, replayer, qa, findings))
+            expected = contract_streams(record)
+            for spec in record.streams:
+                if spec.columns != expected[spec.name].columns or spec.clock_domain != expected[spec.name].clock_domain:
+                    findings.flag(uuid, Verdict.REJECT, "units_or_frames_unclear",
+                                  f"{spec.name} declares a dictionary that differs from the contract")
         for clock in record.clock_domains:
-            if clock.offset_uncertainty_s * 1e3 > qa.max_clock_uncertainty_ms:
+            if clock.offset_uncertainty_s is not None and clock.offset_uncertainty_s * 1e3 > qa.max_clock_uncertainty_ms:
                 findings.flag(uuid, Verdict.QUARANTINE, "clock_uncertainty",
                               f"{clock.name}: {clock.offset_uncertainty_s * 1e3:.2f} ms")
         linked = links.get(uuid, {})
@@ -183,6 +205,16 @@ def gate_a(store_root: Path, registry_file: Path, robot: RobotConfig, qa: QAConf
         if not dictionary:
             dictionary = [{"stream": s.name, "column": c, "unit": col.unit, "frame": col.frame or "", "width": col.width,
                            "clock": s.clock_domain} for s in record.streams for c, col in s.columns.items()]
+    native = [u for u in store.episode_uuids if not is_imported(store.record(u))]
+    clean = clean_episode(findings, native, MAPPING_FIXTURES)
+    if clean is not None:
+        def replay(view, uuid, found):
+            mapping_checks(view, uuid, view.record(uuid), fk, replayer, qa, found)
+
+        results, clean_codes = run_selftest(store, clean, MAPPING_FIXTURES, replay)
+        record_selftest(findings, results, clean_codes, clean)
+    elif native:
+        findings.check("validator_selftest", False, "no clean episode to build corrupted fixtures from", blocking=True)
     golden_checks(robot, findings)
     parity_log = parity_checks(robot, findings)
     clock_map = [{"domain": c.name, "offset_s": c.offset_s, "uncertainty_s": c.offset_uncertainty_s,
@@ -192,7 +224,7 @@ def gate_a(store_root: Path, registry_file: Path, robot: RobotConfig, qa: QAConf
                            {"owner_rate_deadline_failure": OWNER_MATRIX, "action_dictionary": dictionary,
                             "clock_domain_map": clock_map, "golden_parity_log": [parity_log],
                             "mapping_replay": mapping_rows},
-                           must_pass=True)
+                           must_pass=True, not_applicable=not_applicable(GATE_A_NOT_APPLICABLE) if imported else [])
 
 
 def main() -> None:

@@ -11,10 +11,15 @@ changes from teleop.raw, authority transitions, safety events) and cross-checked
 the commands of every authority interval carry that authority's owner, and every
 run of missed controller deadlines is answered by a watchdog event, and no watchdog
 fires without one.
+
+Before its verdicts count, the sequence and arrival reconstruction is run on corrupted copies of one clean episode
+(``demogate.validator_selftest``); a fixture it misses fails the gate (promotion rule).
+Imported recordings get the checks their data support (``demogate.imported_qa``).
 """
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -22,10 +27,12 @@ import numpy as np
 from demogate.clocks import domain_to_host, episode_times
 from demogate.event_timeline import deadline_audit, device_events, owner_mismatches, record_events
 from demogate.gatekit import Findings, write_gate
+from demogate.imported_qa import GATE_B_NOT_APPLICABLE, is_imported, not_applicable, timing_findings
 from demogate.io import column_array, read_table
 from demogate.qa_params import QAConfig
 from demogate.rawstore import RawStore
 from demogate.stage import atomic_outputs, load_params, run_stage
+from demogate.validator_selftest import Fixture, clean_episode, mid, record_selftest, run_selftest
 from schemas.authority import LEGAL_TRANSITIONS
 from schemas.common import AuthorityState, StrictModel, Verdict
 from schemas.raw import EpisodeRecord
@@ -126,21 +133,53 @@ def check_episode(store: RawStore, uuid: str, qa: QAConfig, findings: Findings, 
     return row
 
 
+# Corrupted fixtures of a clean episode the sequence/arrival reconstruction must fail (demogate.validator_selftest).
+TIMING_FIXTURES = [
+    Fixture("reorder", "action.sent", "reordered_delivery", lambda d: {"kind": "reorder"} | mid(d, 0.5)),
+    Fixture("clock_offset", "camera.scene", "arrival_before_event",
+            lambda d: {"kind": "clock_offset", "shift_s": 0.333}),
+    Fixture("frame_drop", "joint_state", "sequence_gap", lambda d: {"kind": "frame_drop"} | mid(d, 0.3)),
+]
+
+
 def gate_b(store_root: Path, qa: QAConfig):
     store = RawStore(store_root)
     findings = Findings(store.episode_uuids)
     timeline: list[dict] = []
-    rows = [check_episode(store, uuid, qa, findings, timeline) for uuid in store.episode_uuids]
-    findings.check("authority_chain", all(v.verdict != Verdict.REJECT for v in findings.verdicts()),
-                   "every episode's authority transitions follow the state machine")
+    rows, imported = [], False
+    for uuid in store.episode_uuids:
+        record = store.record(uuid)
+        if is_imported(record):
+            imported = True
+            paths = {s.name: store.path(uuid, s.file) for s in store.stored_streams(uuid, record)}
+            rows.append(timing_findings(record, paths, qa.max_gap_ms, qa.max_camera_drop_fraction, findings))
+        else:
+            rows.append(check_episode(store, uuid, qa, findings, timeline))
+    native = [u for u in store.episode_uuids if not is_imported(store.record(u))]
+    clean = clean_episode(findings, native, TIMING_FIXTURES)
+    if clean is not None:
+        results, clean_codes = run_selftest(store, clean, TIMING_FIXTURES,
+                                            lambda view, uuid, found: check_episode(view, uuid, qa, found, []))
+        record_selftest(findings, results, clean_codes, clean)
+    elif native:
+        findings.check("validator_selftest", False, "no clean episode to build corrupted fixtures from", blocking=True)
+    if not imported or timeline:
+        findings.check("authority_chain", all(v.verdict != Verdict.REJECT for v in findings.verdicts()),
+                       "every episode's authority transitions follow the state machine")
     return findings.report("B", "Dry capture: timing, sequences and authority reconstruct",
-                           {"streams": rows, "timeline": timeline})
+                           {"streams": rows, "timeline": timeline},
+                           not_applicable=not_applicable(GATE_B_NOT_APPLICABLE) if imported else [])
 
 
 def main() -> None:
     params = load_params(GateBParams)
     with atomic_outputs(REPORT, SUMMARY) as (report, summary):
-        write_gate(gate_b(STORE, params.qa), report, summary)
+        result = gate_b(STORE, params.qa)
+        write_gate(result, report, summary)
+    if not result.passed:
+        print(f"gate_b: promotion rejected: {[c.name for c in result.checks if not c.passed and c.blocks_promotion]}",
+              file=sys.stderr)
+        sys.exit(1)
 
 
 if __name__ == "__main__":

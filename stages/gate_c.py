@@ -8,6 +8,9 @@ Every sent command keeps the TCP inside the safety envelope recorded for the
 episode (the reduced one in a bounded-teleoperation block). Promotion is refused
 (reject) for a stop hidden inside a success and for an evaluator that disagrees
 with the operator's own success label.
+
+Imported recordings get the checks their data support (``demogate.imported_qa``): an unknown safety
+record quarantines, since a stop hidden inside a success cannot be ruled out.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import numpy as np
 
 from demogate.clocks import episode_times
 from demogate.gatekit import Findings, write_gate
+from demogate.imported_qa import GATE_C_NOT_APPLICABLE, is_imported, not_applicable, safety_findings
 from demogate.io import column_array, read_model, read_table
 from demogate.qa_params import QAConfig
 from demogate.rawstore import RawStore
@@ -50,9 +54,14 @@ def gate_c(store_root: Path, registry_file: Path, robot: RobotConfig, qa: QAConf
     fk = ForwardKinematics(robot.name)
     registry = read_model(registry_file, CalibrationRegistry)
     findings = Findings(store.episode_uuids)
-    rows = []
+    rows, imported = [], False
     for uuid in store.episode_uuids:
         record = store.record(uuid)
+        if is_imported(record):
+            imported = True
+            safety_findings(record, findings)  # commands, states and stops as far as the source recorded them
+            rows.append({"episode": uuid[:8], "safety events": "unknown"})
+            continue
         sent = read_table(store.path(uuid, "action.sent.parquet"))
         joints = read_table(store.path(uuid, "joint_state.parquet"))
         t_sent = episode_times(record, column_array(sent, "t_event"), "host")
@@ -102,10 +111,12 @@ def gate_c(store_root: Path, registry_file: Path, robot: RobotConfig, qa: QAConf
                      "max command gap ms": round(command_gap, 1),
                      "max state gap ms": round(state_gap, 1), "safety events": len(record.safety_events)})
     closing = [p for p in registry.probes if p.purpose == "probe_close"]
-    findings.check("closing_drift_probe", all(p.passed for p in closing),
-                   "closing drift probes within threshold", failed=sum(not p.passed for p in closing))
+    if closing or not imported:
+        findings.check("closing_drift_probe", all(p.passed for p in closing),
+                       "closing drift probes within threshold", failed=sum(not p.passed for p in closing))
     return findings.report("C", "Bounded teleoperation: commands, states and safety events connect",
-                           {"continuity": rows, "probes": [p.model_dump() for p in registry.probes]})
+                           {"continuity": rows, "probes": [p.model_dump() for p in registry.probes]},
+                           not_applicable=not_applicable(GATE_C_NOT_APPLICABLE) if imported else [])
 
 
 def main() -> None:

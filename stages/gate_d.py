@@ -10,23 +10,30 @@ lag (seed 001's playback evaluation). Interface: every sent command serialized
 through a controller stub (round trip, units, sequence, deadline, maximum age);
 a command the recorded controller executed although the stub refuses it is a
 finding. Nothing is actuated; the model is kinematic and the stub has no link.
+
+Before its verdicts count, the native-rate and interface replay is run on corrupted copies of one clean episode
+(``demogate.validator_selftest``); a fixture it misses fails the gate (promotion rule).
+Imported recordings get the checks their data support (``demogate.imported_qa``).
 """
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from demogate.clocks import episode_times
 from demogate.gatekit import Findings, write_gate
+from demogate.imported_qa import GATE_D_NOT_APPLICABLE, is_imported, not_applicable, replay_findings
 from demogate.interface_replay import replay_interface
 from demogate.io import column_array, read_model, read_table
+from demogate.qa_params import QAConfig
 from demogate.raw_replay import frozen, joint_motion, load_stream, non_finite
 from demogate.rawstore import RawStore
-from demogate.qa_params import QAConfig
 from demogate.sim.kinematics import ForwardKinematics
 from demogate.stage import atomic_outputs, load_params, run_stage
+from demogate.validator_selftest import Fixture, clean_episode, mid, record_selftest, run_selftest
 from schemas.aligned import AlignedIndex
 from schemas.common import StrictModel, Verdict
 from schemas.config import RobotConfig
@@ -153,27 +160,64 @@ def replay_raw(store: RawStore, uuid: str, fk: ForwardKinematics, qa: QAConfig, 
     return row
 
 
+# Corrupted fixtures of a clean episode the native-rate replay must fail (promotion rule, demogate.validator_selftest).
+REPLAY_FIXTURES = [
+    Fixture("nan", "joint_state", "non_finite",
+            lambda d: {"kind": "nan", "field": "position", "channel": 2} | mid(d, 0.2)),
+    Fixture("inf", "action.sent", "non_finite", lambda d: {"kind": "inf", "field": "gripper_target"} | mid(d, 0.1)),
+    Fixture("frozen", "gripper_state", "frozen_stream", lambda d: {"kind": "frozen", "field": "width"} | mid(d, 2.0)),
+    Fixture("teleport", "joint_state", "teleport_native_rate",
+            lambda d: {"kind": "teleport", "field": "position", "channel": 0, "offset": 0.3} | mid(d)),
+    Fixture("velocity_spike", "joint_state", "impossible_velocity_native_rate",
+            lambda d: {"kind": "velocity_spike", "field": "position", "channel": 1, "offset": 0.2} | mid(d, 1.0)),
+]
+
+
 def gate_d(aligned_dir: Path, store_root: Path, robot: RobotConfig, qa: QAConfig):
     index = read_model(aligned_dir / "index.json", AlignedIndex)
     store = RawStore(store_root)
     findings = Findings([e.episode_uuid for e in index.episodes])
     fk = ForwardKinematics(robot.name)
-    rows = [replay_episode(read_table(aligned_dir / "episodes" / e.file), fk, qa, e.episode_uuid, findings)
-            for e in index.episodes]
-    raw_rows = [replay_raw(store, e.episode_uuid, fk, qa, findings) for e in index.episodes]
+    rows, raw_rows, imported = [], [], False
+    for e in index.episodes:
+        record = store.record(e.episode_uuid)
+        table = read_table(aligned_dir / "episodes" / e.file)
+        if is_imported(record):
+            # Offline replay of what the source holds; shadow and interface replay have nothing to replay.
+            imported = True
+            paths = {s.name: store.path(e.episode_uuid, s.file) for s in store.stored_streams(e.episode_uuid, record)}
+            rows.append(replay_findings(record, paths, table, qa.teleport_mm, qa.max_gap_ms, findings))
+            continue
+        rows.append(replay_episode(table, fk, qa, e.episode_uuid, findings))
+        raw_rows.append(replay_raw(store, e.episode_uuid, fk, qa, findings))
     for episode in index.episodes:
         clock_findings(episode, findings)
-    findings.check("shadow_joint_limits", all(
-        r.code != "sent_outside_joint_limits" for v in findings.verdicts() for r in v.reasons),
-        "every sent command lies inside the kinematic model's joint limits")
+    native = [e.episode_uuid for e in index.episodes if not is_imported(store.record(e.episode_uuid))]
+    clean = clean_episode(findings, native, REPLAY_FIXTURES)
+    if clean is not None:
+        results, clean_codes = run_selftest(store, clean, REPLAY_FIXTURES,
+                                            lambda view, uuid, found: replay_raw(view, uuid, fk, qa, found))
+        record_selftest(findings, results, clean_codes, clean)
+    elif native:
+        findings.check("validator_selftest", False, "no clean episode to build corrupted fixtures from", blocking=True)
+    if raw_rows or not imported:
+        findings.check("shadow_joint_limits", all(
+            r.code != "sent_outside_joint_limits" for v in findings.verdicts() for r in v.reasons),
+            "every sent command lies inside the kinematic model's joint limits")
     return findings.report("D", "Replay: offline, shadow and interface replay", {"replay": rows,
-                                                                                 "raw_replay": raw_rows})
+                                                                                 "raw_replay": raw_rows},
+                           not_applicable=not_applicable(GATE_D_NOT_APPLICABLE) if imported else [])
 
 
 def main() -> None:
     params = load_params(GateDParams)
     with atomic_outputs(REPORT, SUMMARY) as (report, summary):
-        write_gate(gate_d(ALIGNED, STORE, params.robot, params.qa), report, summary)
+        result = gate_d(ALIGNED, STORE, params.robot, params.qa)
+        write_gate(result, report, summary)
+    if not result.passed:
+        print(f"gate_d: promotion rejected: {[c.name for c in result.checks if not c.passed and c.blocks_promotion]}",
+              file=sys.stderr)
+        sys.exit(1)
 
 
 if __name__ == "__main__":

@@ -19,9 +19,11 @@ from demogate.gatekit import Findings, write_gate
 from demogate.io import column_array, read_model, read_table, sha256_file
 from demogate.lerobot_io import load_dataset
 from demogate.rawstore import object_path
-from demogate.stage import atomic_outputs, run_stage
+from demogate.stage import atomic_outputs, read_not_applicable, run_stage
 from schemas.aligned import AlignedIndex
 from schemas.common import Verdict
+from schemas.gates import GateReport
+from schemas.imported import NotApplicable
 from schemas.release import ReleaseManifest
 
 RELEASE = Path("data/release")
@@ -85,7 +87,13 @@ def gate_e(release_dir: Path, aligned_dir: Path, store_root: Path):
 
 def main() -> None:
     with atomic_outputs(REPORT, SUMMARY) as (report_path, summary):
-        report = gate_e(RELEASE, ALIGNED, STORE)
+        upstream = read_not_applicable(RELEASE)
+        if upstream is not None:  # no release candidate: nothing to round-trip, and the report says so
+            report = GateReport(gate="E", title="Release candidate: not applicable", checks=[], episodes=[],
+                                passed=True, not_applicable=[NotApplicable(item="release_round_trip",
+                                                                           reason=upstream.reason)])
+        else:
+            report = gate_e(RELEASE, ALIGNED, STORE)
         write_gate(report, report_path, summary)
     if not report.passed:
         failed = [c.name for c in report.checks if not c.passed]

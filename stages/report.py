@@ -14,9 +14,9 @@ from pathlib import Path
 
 from demogate.corruption_table import DETECTIONS
 from demogate.io import read_model, write_json
-from demogate.stage import atomic_outputs, load_params, run_stage
+from demogate.stage import atomic_outputs, load_params, read_not_applicable, run_stage
 from schemas.calibration import CalibrationRegistry
-from schemas.common import StrictModel
+from schemas.common import NOT_APPLICABLE_FILE, StageNotApplicable, StrictModel
 from schemas.gates import GateReport
 from schemas.metrics import EvalMetrics, TrainMetrics
 from schemas.release import ReleaseLineage, ReleaseManifest
@@ -48,32 +48,55 @@ def pinned_versions() -> dict[str, str]:
     return {name: importlib.metadata.version(name) for name in PINNED}
 
 
-def build_sections(title: str) -> list[tuple[str, list[list[str]] | str]]:
-    """Sections as (heading, table rows with a header row, or text); rendered to both formats."""
-    manifest = read_model(RELEASE, ReleaseManifest)
-    lineage = read_model(LINEAGE, ReleaseLineage)
-    registry = read_model(REGISTRY, CalibrationRegistry)
-    gates = [read_model(p, GateReport) for p in GATES]
-    splits = [read_model(p, SplitManifest) for p in sorted(SPLITS.glob("*.json"))]
-    train = read_model(TRAIN, TrainMetrics)
-    evaluation = read_model(EVAL, EvalMetrics)
-    sections: list[tuple[str, list[list[str]] | str]] = []
-    sections.append(("Dataset version", [
+def release_sections(manifest: ReleaseManifest, lineage: ReleaseLineage) -> list:
+    return [("Dataset version", [
         ["field", "value"], ["version", manifest.version], ["parent version", str(manifest.parent_version)],
         ["repo id", manifest.repo_id], ["robot", manifest.robot], ["task card", manifest.task_card["card_version"]],
         ["episodes", str(len(manifest.episodes))], ["frames", str(sum(e.n_frames for e in manifest.episodes))],
         ["fps", str(manifest.fps)], ["code commit", lineage.code_commit + (" (dirty)" if lineage.code_dirty else "")],
         ["lock file sha256", manifest.lock_file_sha256[:16]], ["params hash", manifest.params_hash[:16]],
-        ["recorder", ", ".join(manifest.recorder_versions)]]))
+        ["recorder", ", ".join(manifest.recorder_versions)]])]
+
+
+def stream_health_section(manifest: ReleaseManifest) -> tuple:
+    def ms(value):
+        return "unknown" if value is None else f"{value * 1e3:.2f}"
+
+    return ("Stream health", [["stream", "age p50 max (ms)", "age max (ms)", "missing frames", "stale frames",
+                               "clock uncertainty max (ms)"]] +
+            [[s, f"{h['age_p50_s_max'] * 1e3:.1f}", f"{h['age_max_s'] * 1e3:.1f}", str(int(h["missing_frames"])),
+              str(int(h["stale_frames"])), ms(h["offset_uncertainty_s_max"])]
+             for s, h in manifest.stream_health.items()])
+
+
+def not_applicable_section(skipped: list[StageNotApplicable], gates: list[GateReport]) -> tuple:
+    """What no stage could do with this source, and why: reported, never faked."""
+    rows = [["stage or gate", "item", "reason"]]
+    rows += [[f"gate {g.gate}", n.item, n.reason] for g in gates for n in g.not_applicable]
+    rows += [[s.stage, "(whole stage)", s.reason] for s in skipped]
+    return ("Not applicable", rows)
+
+
+def build_sections(title: str) -> list[tuple[str, list[list[str]] | str]]:
+    """Sections as (heading, table rows with a header row, or text); rendered to both formats."""
+    no_release = read_not_applicable(RELEASE.parent)
+    registry = read_model(REGISTRY, CalibrationRegistry)
+    gates = [read_model(p, GateReport) for p in GATES]
+    splits = [read_model(p, SplitManifest) for p in sorted(SPLITS.glob("*.json"))
+              if p.name != NOT_APPLICABLE_FILE]
+    sections: list[tuple[str, list[list[str]] | str]] = []
+    if no_release is None:
+        manifest = read_model(RELEASE, ReleaseManifest)
+        sections.extend(release_sections(manifest, read_model(LINEAGE, ReleaseLineage)))
+    else:
+        sections.append(("Dataset version", f"No release was built: {no_release.reason}"))
     sections.append(("Pinned dependency versions", [["package", "version"]] +
                      [[k, v] for k, v in pinned_versions().items()]))
-    sections.append(("Stream health", [["stream", "age p50 max (ms)", "age max (ms)", "missing frames",
-                                        "stale frames", "clock uncertainty max (ms)"]] +
-                     [[s, f"{h['age_p50_s_max'] * 1e3:.1f}", f"{h['age_max_s'] * 1e3:.1f}",
-                       str(int(h["missing_frames"])), str(int(h["stale_frames"])),
-                       f"{h['offset_uncertainty_s_max'] * 1e3:.2f}"] for s, h in manifest.stream_health.items()]))
+    if no_release is None:
+        sections.append(stream_health_section(manifest))
     sections.append(("Calibration epochs", [["epoch", "algorithm", "residual", "views", "first", "last"]] +
-                     [[e.epoch_id, f"{e.algorithm} ({e.algorithm_version})", f"{e.residual['rms_px']:.3f} px",
+                     [[e.epoch_id, f"{e.algorithm} ({e.algorithm_version})",
+                       f"{e.residual['rms_px']:.3f} px" if e.residual.get("rms_px") is not None else "unknown",
                        str(e.validation_poses), str(e.first_episode)[:8], str(e.last_episode)[:8]]
                       for e in registry.epochs]))
     def measured(value, fmt):
@@ -87,7 +110,9 @@ def build_sections(title: str) -> list[tuple[str, list[list[str]] | str]]:
                       for p in registry.probes]))
     for gate in gates:
         sections.append((f"Gate {gate.gate}: {gate.title}", [["check", "passed", "detail"]] +
-                         [[c.name, str(c.passed), c.detail] for c in gate.checks]))
+                         [[c.name, str(c.passed), c.detail] for c in gate.checks] if gate.checks else
+                         "No gate-level check applied to these episodes (see Not applicable); per-episode "
+                         "findings are in the verdict table."))
     verdict_rows = [["episode"] + [f"gate {g.gate}" for g in gates] + ["reasons"]]
     for uuid in [e.episode_uuid for e in gates[0].episodes]:
         per_gate = [g.verdict_of(uuid) for g in gates]
@@ -103,6 +128,13 @@ def build_sections(title: str) -> list[tuple[str, list[list[str]] | str]]:
                      [[s.name, s.question, s.holdout_unit, str(len(s.train)), str(len(s.test)), str(len(s.excluded)),
                        "empty" if s.audit.empty else json.dumps(s.audit.overlaps), s.query_hash[:12]]
                       for s in splits]))
+    skipped = [r for r in (read_not_applicable(d) for d in (SPLITS, RELEASE.parent)) if r is not None]
+    if skipped or any(g.not_applicable for g in gates):
+        sections.append(not_applicable_section(skipped, gates))
+    if no_release is not None:
+        return sections
+    train = read_model(TRAIN, TrainMetrics)
+    evaluation = read_model(EVAL, EvalMetrics)
     sections.append(("Training", [["release", "steps", "final loss", "steps/s", "train episodes"],
                                   [train.release_version, str(train.steps), f"{train.final_loss:.4f}",
                                    f"{train.steps_per_s:.2f}", str(train.train_episodes)]]))
@@ -151,13 +183,13 @@ def to_html(title: str, sections) -> str:
 def main() -> None:
     params = load_params(ReportParams)
     sections = build_sections(params.report.title)
-    manifest = read_model(RELEASE, ReleaseManifest)
-    title = f"{params.report.title} — release {manifest.version}"
+    version = "none" if read_not_applicable(RELEASE.parent) else read_model(RELEASE, ReleaseManifest).version
+    title = f"{params.report.title} — release {version}"
     with atomic_outputs(OUT, SUMMARY) as (out, summary):
         out.mkdir(parents=True)
         (out / "report.md").write_text(to_markdown(title, sections))
         (out / "report.html").write_text(to_html(title, sections))
-        write_json(summary, {"sections": len(sections), "release": manifest.version})
+        write_json(summary, {"sections": len(sections), "release": version})
 
 
 if __name__ == "__main__":

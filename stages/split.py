@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections import Counter
 from pathlib import Path
 from typing import Literal
 
@@ -19,7 +20,7 @@ from pydantic import Field
 from demogate.errors import InputError
 from demogate.io import read_model, sha256_json, write_json, write_model
 from demogate.rawstore import RawStore
-from demogate.stage import atomic_outputs, load_params, run_stage
+from demogate.stage import atomic_outputs, load_params, run_stage, write_not_applicable
 from demogate.verdicts import combined_verdicts, ingest_as_gate, read_gates
 from schemas.aligned import AlignedIndex
 from schemas.common import StrictModel, Verdict
@@ -86,6 +87,17 @@ def make_split(name: str, spec: SplitSpec, seed: int, admitted: list[str], exclu
                          audit=OverlapAudit(units_checked=checked, overlaps=overlaps))
 
 
+class NothingAdmitted(Exception):
+    """No episode passed the gates: there is nothing to split (a finding about the data, reported)."""
+
+    def __init__(self, excluded: list[Exclusion]):
+        self.excluded = excluded
+        counts = Counter(e.verdict for e in excluded)
+        codes = Counter(r.split(":")[1] if ":" in r else r for e in excluded for r in e.reasons)
+        super().__init__(f"no episode is admitted ({', '.join(f'{n} {v}' for v, n in sorted(counts.items()))}); "
+                         f"most frequent reasons: {', '.join(f'{c} x{n}' for c, n in codes.most_common(5))}")
+
+
 def split_all(store_root: Path, aligned_file: Path, gate_files: list[Path], cfg: SplitConfig) -> list[SplitManifest]:
     store = RawStore(store_root)
     index = read_model(aligned_file, AlignedIndex)
@@ -98,6 +110,8 @@ def split_all(store_root: Path, aligned_file: Path, gate_files: list[Path], cfg:
     admitted = [u for u in uuids if verdicts[u][0] == Verdict.PASS]
     excluded = [Exclusion(episode_uuid=u, verdict=verdicts[u][0].value, reasons=verdicts[u][1])
                 for u in uuids if verdicts[u][0] != Verdict.PASS]
+    if not admitted:
+        raise NothingAdmitted(excluded)
     needed = {"episode"} | {s.holdout_unit for s in cfg.splits.values()}
     units = {k: {u: unit_of(store, index, u, k) for u in uuids} for k in needed}
     manifests = [make_split(name, spec, cfg.seed, admitted, excluded, units) for name, spec in cfg.splits.items()]
@@ -111,7 +125,13 @@ def split_all(store_root: Path, aligned_file: Path, gate_files: list[Path], cfg:
 def main() -> None:
     params = load_params(SplitParams)
     with atomic_outputs(OUT, SUMMARY) as (out, summary):
-        manifests = split_all(STORE, ALIGNED, GATES, params.split)
+        try:
+            manifests = split_all(STORE, ALIGNED, GATES, params.split)
+        except NothingAdmitted as nothing:
+            write_not_applicable(out, "split", str(nothing), cause="gate verdicts (reports/gates, ingest)")
+            write_json(summary, {"splits": 0, "admitted": 0, "excluded": len(nothing.excluded), "train": 0,
+                                 "test": 0})
+            return
         for manifest in manifests:
             write_model(out / f"{manifest.name}.json", manifest)
         first = manifests[0]

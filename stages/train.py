@@ -13,7 +13,14 @@ from demogate.errors import InputError
 from demogate.io import read_model, write_json, write_model
 from demogate.lerobot_io import subset_stats
 from demogate.policy import ACTTrainConfig, train_act
-from demogate.stage import atomic_outputs, load_params, progress, run_stage
+from demogate.stage import (
+    atomic_outputs,
+    load_params,
+    progress,
+    read_not_applicable,
+    run_stage,
+    write_not_applicable,
+)
 from schemas.common import StrictModel
 from schemas.gates import GateReport
 from schemas.metrics import TrainMetrics
@@ -67,6 +74,12 @@ def train(params: TrainParams, out_dir: Path):
 def main() -> None:
     params = load_params(TrainParams)
     with atomic_outputs(OUT, METRICS, PLOT) as (out, metrics, plot):
+        upstream = read_not_applicable(RELEASE)
+        if upstream is not None:  # no release to train on: an empty loss curve and the reason, no checkpoint
+            record = write_not_applicable(out, "train", upstream.reason, cause="convert")
+            metrics.write_text(record.model_dump_json(indent=2) + "\n")
+            plot.write_text("step,loss\n")
+            return
         manifest, result = train(params, out)
         write_model(metrics, TrainMetrics(release_version=manifest.version, steps=result.steps,
                                           final_loss=result.final_loss, steps_per_s=result.steps_per_s,

@@ -58,3 +58,29 @@ def test_dvc_exp_run_on_the_ur5e(dag_repo):
     assert "ur5e" in text and "position_l1_mm" in text
     manifest = json.loads((dag_repo / "data/release/manifest.json").read_text())
     assert manifest["robot"] == "ur5e"
+
+
+def test_dvc_repro_from_imported_hdf5_recordings(tmp_path):
+    """`source=hdf5`: the DAG starts from seed-001 files instead of capture_sim and reports what cannot apply."""
+    from tests.fixtures.make_seed001_hdf5 import write_seed001_episode
+
+    project = copy_project(tmp_path / "repo")
+    (project / ".gitignore").write_text(".venv/\n__pycache__/\n")
+    for i in range(2):
+        write_seed001_episode(project / f"data/import/hdf5/episode_{i:03d}.hdf5", n_frames=45, seed=i)
+    compose_params(project, ["source=hdf5", "source.path=data/import/hdf5"])
+    run(["git", "init", "-q"], project)
+    run(["git", "config", "user.email", "ci@example.invalid"], project)
+    run(["git", "config", "user.name", "ci"], project)
+    _dvc(project, "init", "-q")
+    (project / ".dvc/config").write_text((Path(__file__).resolve().parents[1] / ".dvc/config").read_text())
+    run(["git", "add", "-A"], project)
+    run(["git", "commit", "-qm", "imported project"], project)
+    _dvc(project, "repro", "report")
+    assert not (project / "data/capture").exists()  # capture_sim is not upstream of an imported source
+    assert json.loads((project / "summaries/ingest.json").read_text())["episodes"] == 2
+    gates = [json.loads((project / f"reports/gates/gate_{g}.json").read_text()) for g in "abcd"]
+    assert all(g["not_applicable"] for g in gates)
+    assert "No release was built" in (project / "reports/release/report.md").read_text()
+    status = _dvc(project, "status", "report").stdout
+    assert "up to date" in status or status.strip() == ""

@@ -46,3 +46,6 @@ clock_sync:                   # residual offsets the sync probe missed, from mot
     # The lower 40% of the wrist view shows the fingers, which move while the arm stands still.
     - stream: {name: camera.wrist, signal: image_motion, image_rows: [0.0, 0.6]}
       partner: {name: joint_state, signal: tcp_speed}
+imported:                     # streams of imported recordings: ages in their own sample periods
+  max_age_periods: 1.5        # seed 001 resampled every stream to the camera frame: any value older is missing
+  stale_age_periods: 0.75

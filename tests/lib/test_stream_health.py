@@ -1,8 +1,16 @@
 """Stream health (seed 000 section 1.1): drops from seq, duplicates, reorders, inter-arrival tail."""
 
 import numpy as np
+import pytest
 
-from demogate.stream_health import drop_ranges, duplicate_seq, reordered_seq, runs, stream_health
+from demogate.stream_health import (
+    drop_ranges,
+    duplicate_seq,
+    reordered_seq,
+    runs,
+    stream_health,
+    timestamp_health,
+)
 
 
 def test_drops_are_the_gaps_in_seq_and_a_clean_stream_has_none():
@@ -54,3 +62,29 @@ def test_events_stamped_after_their_arrival_betray_an_uncorrected_delay():
     stamped = t_true + 0.333  # seed 002: the encoder stamps a third of a second late
     h = stream_health(seq, arrival, stamped, 20.0, np.zeros(0, int), 0, [], arrival - stamped)
     assert h.arrived_before_event == 50
+
+
+# ------------------------------------------------------------------------------------------------
+# Event-time-only streams (imported recordings: no seq, no arrival)
+# ------------------------------------------------------------------------------------------------
+
+
+def test_timestamp_health_reads_drops_duplicates_and_reversals_from_event_times():
+    period = 1 / 30
+    t = np.arange(40) * period
+    t = np.delete(t, [10, 11, 25])          # three frames lost: gaps of 3 and 2 periods
+    t = np.insert(t, 5, t[5])               # one stamp repeated
+    t[30], t[31] = t[31], t[30]             # two rows reversed
+    h = timestamp_health(t, 30.0)
+    assert h.basis == "t_event"
+    assert h.drops == 3 and len(h.drop_ranges) == 2
+    assert h.duplicates == 1 and h.duplicate_seq == [6]
+    assert h.reorders == 1
+    assert h.inter_arrival_p50_s is None and h.latency_p50_s is None  # unknown without arrivals, not zero
+    assert h.max_event_gap_s == pytest.approx(3 * period)
+
+
+def test_timestamp_health_of_a_clean_grid_is_quiet():
+    h = timestamp_health(np.arange(100) / 30.0, 30.0)
+    assert (h.drops, h.duplicates, h.reorders, h.drop_ranges) == (0, 0, 0, [])
+    assert h.samples == 100 and h.max_event_gap_s == pytest.approx(1 / 30)
