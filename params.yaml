@@ -161,6 +161,7 @@ capture:
     fixture_views: 3
     hand_eye_views: 18
     probe_views: 3
+    wrist_probe_views: 3
     capture_scale: 5
     pixel_noise: 1.0
     mount:
@@ -168,6 +169,12 @@ capture:
       offset_deg: 0.3
       drift_mm_per_min: 0.02
       drift_deg_per_min: 0.002
+      loose_blocks: []
+    wrist_mount:
+      offset_mm: 1.0
+      offset_deg: 0.15
+      drift_mm_per_min: 0.01
+      drift_deg_per_min: 0.001
       loose_blocks: []
   bounded_first_block:
     enabled: true
@@ -194,6 +201,10 @@ calibrate:
   hand_eye_method: park
   hand_eye_min_views: 6
   probe:
+    max_reprojection_px: 1.0
+    max_translation_mm: 1.0
+    max_rotation_deg: 0.1
+  wrist_probe:
     max_reprojection_px: 1.0
     max_translation_mm: 1.0
     max_rotation_deg: 0.1

@@ -11,8 +11,14 @@ One epoch per calibrated entity per collection block:
 
 Transforms are 4x4 row lists, metres, OpenCV camera axes (x right, y down, z forward). Covariances are
 6x6 over ``covariance_terms`` (rotation vector in rad, then translation in m, in the frame named there).
-Drift probes re-measure the fixture at the start and end of each block; a failing closing probe
-quarantines the episodes after the estimated threshold crossing and deletes nothing.
+Drift probes re-measure the fixture at the start and end of each block, with the scene camera against
+its extrinsics epoch and with the wrist camera (from known arm poses) against its hand-eye epoch; a
+failing closing probe of either quarantines the episodes after the estimated threshold crossing and
+deletes nothing.
+
+Imported recordings hold no fiducial captures: an intrinsics epoch is registered per distinct
+``camera_info`` the source carries (algorithm ``source_camera_info``, residual unknown: ``None``), and
+what cannot be estimated (extrinsics, hand-eye, drift probes) is listed in ``not_applicable``.
 """
 
 from __future__ import annotations
@@ -22,8 +28,9 @@ from typing import Literal
 from pydantic import Field
 
 from schemas.common import StrictModel
+from schemas.imported import NotApplicable
 
-CALIBRATION_SCHEMA = "demogate.calibration_registry/2"
+CALIBRATION_SCHEMA = "demogate.calibration_registry/3"
 
 
 class ValidationPose(StrictModel):
@@ -40,54 +47,65 @@ class CalibrationEpoch(StrictModel):
     entity: str = Field(description="what was calibrated, e.g. camera.scene.intrinsics")
     algorithm: str
     algorithm_version: str
-    input_sample_hash: str = Field(description="sha256 over the input images' content hashes (+ joint positions)")
+    input_sample_hash: str = Field(description="sha256 over the input images' content hashes (+ joint positions); "
+                                               "for values taken from a source, over the source refs and values")
     input_captures: list[str] = Field(default_factory=list, description="capture ids the estimate used")
+    input_sources: list[str] = Field(default_factory=list, description="source file[#locator] the values were taken "
+                                                                       "from (imported recordings)")
     depends_on: list[str] = Field(default_factory=list, description="epoch ids whose values the estimate used")
     parameters: dict[str, list[float] | list[list[float]] | float]
     settings: dict[str, str | float | int | bool] = Field(default_factory=dict, description="algorithm options")
-    residual: dict[str, float] = Field(description="always has rms_px (capture resolution)")
+    residual: dict[str, float] | None = Field(description="has rms_px (capture resolution) for an estimate; None: "
+                                                         "unknown (values taken from a source, not estimated)")
     covariance: list[list[float]] | None = None
     covariance_terms: list[str] | None = None
     validation_poses: int = Field(description="views the estimate was validated on")
     validation_pose_records: list[ValidationPose] = Field(default_factory=list)
-    operator: str
-    time: float = Field(description="host clock of the capture, s")
+    operator: str | None = Field(description="None: unknown (imported)")
+    time: float | None = Field(description="host clock of the capture, s; None: unknown (imported)")
     first_episode: str | None
     last_episode: str | None
     block_id: str
 
 
 ProbeFailure = Literal["board_not_found", "reprojection", "translation", "rotation"]
+# Frame of a probe's pose deltas: the world for the scene camera, the gripper (tcp) for the wrist camera,
+# whose hand-eye is what the probe checks.
+ProbeFrame = Literal["world", "gripper"]
 
 
 class DriftProbe(StrictModel):
-    """The fixture board re-measured with the epoch's intrinsics and extrinsics held fixed."""
+    """The fixture board re-measured with the epoch's intrinsics and camera pose held fixed."""
 
     capture_id: str
+    camera: str
+    frame: ProbeFrame = Field(description="frame of the pose deltas and of the epoch's pose")
     block_id: str
     purpose: Literal["probe_open", "probe_close"]
-    epoch_id: str = Field(description="the extrinsics epoch the probe measures against")
+    epoch_id: str = Field(description="the epoch the probe measures against: scene extrinsics or wrist hand-eye")
     intrinsics_epoch_id: str
     t_host: float
     frames_used: int
     reprojection_rms_px: float | None = Field(
-        description="fixture corners projected with the epoch's K + T_world_camera vs detected, capture px; "
-                    "None: board not found")
+        description="fixture corners projected with the epoch's K + camera pose (wrist: through forward "
+                    "kinematics of the probe's joint positions) vs detected, capture px; None: board not found")
     threshold_px: float
-    translation_delta_mm: float | None = Field(description="re-estimated camera centre minus the epoch's")
+    translation_delta_mm: float | None = Field(description="re-estimated camera centre minus the epoch's, in `frame`")
     rotation_delta_deg: float | None
     threshold_mm: float
     threshold_deg: float
-    camera_centre_delta_mm: list[float] | None = Field(description="world frame")
-    rotation_delta_rotvec_deg: list[float] | None = Field(description="rotation vector of R_probe R_epoch^T, world")
+    camera_centre_delta_mm: list[float] | None = Field(description="in `frame`")
+    rotation_delta_rotvec_deg: list[float] | None = Field(description="rotation vector of R_probe R_epoch^T, in `frame`")
     passed: bool
     failures: list[ProbeFailure] = Field(default_factory=list)
 
 
 class DriftTrend(StrictModel):
-    """A block's drift, taken as linear between its opening and closing probes, and what it quarantines."""
+    """A camera's drift over a block, taken as linear between its opening and closing probes, and what it
+    quarantines."""
 
     block_id: str
+    camera: str
     epoch_id: str
     t_open: float
     t_close: float
@@ -99,21 +117,31 @@ class DriftTrend(StrictModel):
     quarantined_episodes: list[str]
 
 
+class CalibrationNotApplicable(NotApplicable):
+    """Something calibrate cannot do for a block (e.g. extrinsics of an imported recording), and why."""
+
+    block_id: str
+
+
 class EpisodeCalibrationLink(StrictModel):
     episode_uuid: str
     epochs: dict[str, str] = Field(description="entity -> epoch id; empty when the block has no calibration")
 
 
 class CalibrationRegistry(StrictModel):
-    schema_version: Literal["demogate.calibration_registry/2"] = CALIBRATION_SCHEMA
+    schema_version: Literal["demogate.calibration_registry/3"] = CALIBRATION_SCHEMA
     epochs: list[CalibrationEpoch]
     probes: list[DriftProbe]
     links: list[EpisodeCalibrationLink]
     quarantined_episodes: list[str] = Field(default_factory=list)
     drift: list[DriftTrend] = Field(default_factory=list)
     uncalibrated_blocks: list[str] = Field(
-        default_factory=list, description="blocks without calibration captures (e.g. imported data): their "
-                                          "episodes link to no epoch, which gate A rejects")
+        default_factory=list, description="blocks without calibration captures (e.g. imported data): nothing is "
+                                          "estimated for them; source camera_info may still give intrinsics epochs")
+    unlinked_episodes: list[str] = Field(
+        default_factory=list, description="episodes linked to no epoch at all (an imported episode without "
+                                          "camera_info): gate A rejects them")
+    not_applicable: list[CalibrationNotApplicable] = Field(default_factory=list)
 
     def epoch_ids(self) -> set[str]:
         return {e.epoch_id for e in self.epochs}

@@ -10,15 +10,21 @@ Each collection block is one calibration epoch per entity, estimated from the bl
   and the board poses in the camera.
 
 Drift probes at the start and end of each block project the fixture's corners with the epoch's
-intrinsics *and* extrinsics held fixed, so a camera that moved shows as reprojection error, and also
-re-estimate the camera pose to report the move in mm and degrees. A failing closing probe quarantines
-the episodes after the estimated threshold crossing (drift taken as linear between the two probes); it
-deletes nothing.
+intrinsics *and* camera pose held fixed, so a camera that moved shows as reprojection error, and also
+re-estimate the camera pose to report the move in mm and degrees: the scene camera against its
+extrinsics epoch (in the world), the wrist camera, from known arm poses, against its hand-eye epoch (in
+the gripper frame: the fixture's corners are carried into it by forward kinematics, so one pose problem
+gives the probe's hand-eye). A failing closing probe of either camera quarantines the episodes after the
+estimated threshold crossing (drift taken as linear between the two probes); it deletes nothing.
+
+Imported recordings carry no fiducial captures: per distinct source camera_info an intrinsics epoch is
+registered as taken from the source (residual unknown), and extrinsics, hand-eye and drift probes are
+listed as not applicable, with the reason.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
@@ -34,6 +40,7 @@ from demogate.rawstore import RawStore
 from demogate.stage import atomic_outputs, load_params, progress, run_stage
 from schemas.calibration import (
     CalibrationEpoch,
+    CalibrationNotApplicable,
     CalibrationRegistry,
     DriftProbe,
     DriftTrend,
@@ -41,6 +48,7 @@ from schemas.calibration import (
     ValidationPose,
 )
 from schemas.common import StrictModel
+from schemas.imported import ImportedEpisodeRecord, ImportedSessionRecord
 from schemas.raw import CalibrationCapture, CollectionBlock
 
 STORE = Path("data/raw_store")
@@ -66,7 +74,8 @@ class CalibrateConfig(StrictModel):
     ransac_max_error_px: float = Field(gt=0, description="pycolmap absolute-pose inlier threshold")
     hand_eye_method: Literal["tsai", "park", "horaud", "andreff", "daniilidis"]
     hand_eye_min_views: int = Field(ge=3)
-    probe: ProbeLimits
+    probe: ProbeLimits = Field(description="scene-camera drift probe, against the extrinsics epoch")
+    wrist_probe: ProbeLimits = Field(description="wrist-camera drift probe, against the hand-eye epoch")
     operator: str = Field(description="recorded when a capture names no operator")
 
 
@@ -214,9 +223,27 @@ def extrinsics_epoch(ctx: BlockContext, det: Detections, intr: cal.IntrinsicsEst
     return epoch, est
 
 
-def hand_eye_epochs(ctx: BlockContext, det: Detections, fk) -> list[CalibrationEpoch]:
-    """Wrist intrinsics from the hand-eye views themselves, then calibrateHandEye on the same corners."""
+def gripper_poses(det: Detections, fk) -> list[np.ndarray]:
+    """T_world_gripper of every detected view: forward kinematics of its recorded joint positions."""
     from demogate.sim.scene import quat_to_mat
+
+    poses = []
+    for name in det.names:
+        pos, quat = fk.tcp_pose(np.asarray(det.joint_positions(name), float), frame="world")
+        poses.append(cal.make_transform(quat_to_mat(quat), pos))
+    return poses
+
+
+@dataclass
+class HandEyeResult:
+    intrinsics_epoch: CalibrationEpoch
+    intrinsics: cal.IntrinsicsEstimate
+    epoch: CalibrationEpoch
+    T_gripper_camera: np.ndarray
+
+
+def hand_eye_epochs(ctx: BlockContext, det: Detections, fk) -> HandEyeResult:
+    """Wrist intrinsics from the hand-eye views themselves, then calibrateHandEye on the same corners."""
     capture, cfg = det.capture, ctx.cfg
     if capture.robot_joint_positions is None:
         raise InputError(ctx.manifest, "hand-eye capture has no joint positions",
@@ -227,10 +254,7 @@ def hand_eye_epochs(ctx: BlockContext, det: Detections, fk) -> list[CalibrationE
     intr_epoch, intr = intrinsics_epoch(ctx, det)
     pts = det.board_points
     T_cam_board = [cal.board_pose_in_camera(c, pts, intr.K, intr.dist) for c in det.corners]
-    T_world_gripper = []
-    for name in det.names:
-        pos, quat = fk.tcp_pose(np.asarray(det.joint_positions(name), float), frame="world")
-        T_world_gripper.append(cal.make_transform(quat_to_mat(quat), pos))
+    T_world_gripper = gripper_poses(det, fk)
     he = cal.calibrate_hand_eye(T_world_gripper, T_cam_board, cfg.hand_eye_method)
     # Independent check against the survey: the fixture's corners through FK x hand-eye, per view.
     world = fixture_points_world(capture)
@@ -265,7 +289,7 @@ def hand_eye_epochs(ctx: BlockContext, det: Detections, fk) -> list[CalibrationE
                                                 joint_positions=det.joint_positions(n))
                                  for n, T, r in zip(det.names, T_cam_board, per_view)],
     )
-    return [intr_epoch, epoch]
+    return HandEyeResult(intr_epoch, intr, epoch, he.T_gripper_camera)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -273,26 +297,57 @@ def hand_eye_epochs(ctx: BlockContext, det: Detections, fk) -> list[CalibrationE
 # ------------------------------------------------------------------------------------------------
 
 
-def run_probe(ctx: BlockContext, det: Detections, intr: cal.IntrinsicsEstimate, ext: cal.PoseEstimate,
-              intr_epoch: CalibrationEpoch, ext_epoch: CalibrationEpoch) -> tuple[DriftProbe, cal.ProbeMeasurement | None]:
-    capture, limits = det.capture, ctx.cfg.probe
-    common = dict(capture_id=capture.capture_id, block_id=ctx.block.block_id, purpose=capture.purpose,
-                  epoch_id=ext_epoch.epoch_id, intrinsics_epoch_id=intr_epoch.epoch_id, t_host=capture.t_host,
+@dataclass
+class ProbeReference:
+    """What a camera's drift probes measure against: its pose epoch and the intrinsics under it."""
+
+    camera: str
+    frame: str  # "world": T_world_camera of the scene camera; "gripper": T_gripper_camera (hand-eye)
+    T_frame_camera: np.ndarray
+    epoch: CalibrationEpoch
+    intrinsics_epoch: CalibrationEpoch
+    intrinsics: cal.IntrinsicsEstimate
+    limits: ProbeLimits
+
+    @property
+    def drift_limits(self) -> cal.DriftLimits:
+        return cal.DriftLimits(self.limits.max_reprojection_px, self.limits.max_translation_mm,
+                               self.limits.max_rotation_deg)
+
+
+def fixture_points_in_frame(det: Detections, ref: ProbeReference, fk) -> list[np.ndarray]:
+    """The fixture's corners in the reference frame, per detected view: the world for a still camera; for
+    the wrist camera, the gripper frame of each view (through forward kinematics of its joint positions)."""
+    world = fixture_points_world(det.capture)
+    if ref.frame == "world":
+        return [world] * len(det.corners)
+    return [(T[:3, :3] @ world.T).T + T[:3, 3] for T in map(cal.invert, gripper_poses(det, fk))]
+
+
+def run_probe(ctx: BlockContext, det: Detections, ref: ProbeReference,
+              fk) -> tuple[DriftProbe, cal.ProbeMeasurement | None]:
+    capture, limits = det.capture, ref.limits
+    common = dict(capture_id=capture.capture_id, camera=ref.camera, frame=ref.frame, block_id=ctx.block.block_id,
+                  purpose=capture.purpose, epoch_id=ref.epoch.epoch_id,
+                  intrinsics_epoch_id=ref.intrinsics_epoch.epoch_id, t_host=capture.t_host,
                   frames_used=len(det.corners), threshold_px=limits.max_reprojection_px,
                   threshold_mm=limits.max_translation_mm, threshold_deg=limits.max_rotation_deg)
-    world = fixture_points_world(capture)
+    intr = ref.intrinsics
+    points = fixture_points_in_frame(det, ref, fk) if det.corners else []
     probe_pose = None
     if det.corners:
-        probe_pose = cal.estimate_camera_pose(np.vstack(det.corners), np.vstack([world] * len(det.corners)), intr.K,
-                                              intr.dist, det.image_size, ctx.cfg.ransac_max_error_px)
+        # All views see one rigid fixture from one camera pose in the reference frame: one pose problem.
+        probe_pose = cal.estimate_camera_pose(np.vstack(det.corners), np.vstack(points), intr.K, intr.dist,
+                                              det.image_size, ctx.cfg.ransac_max_error_px)
     if probe_pose is None:
         return DriftProbe(**common, reprojection_rms_px=None, translation_delta_mm=None, rotation_delta_deg=None,
                           camera_centre_delta_mm=None, rotation_delta_rotvec_deg=None, passed=False,
                           failures=["board_not_found"]), None
-    # The epoch's intrinsics and extrinsics both held fixed: any camera motion shows here.
-    predicted = cal.project(world, cal.invert(ext.T_world_camera), intr.K, intr.dist)
-    reprojection = cal.rms(np.vstack([c - predicted for c in det.corners]))
-    dt, dr = cal.pose_delta(probe_pose.T_world_camera, ext.T_world_camera)
+    # The epoch's intrinsics and camera pose both held fixed: any camera motion shows here.
+    T_camera_frame = cal.invert(ref.T_frame_camera)
+    reprojection = cal.rms(np.vstack([c - cal.project(p, T_camera_frame, intr.K, intr.dist)
+                                      for c, p in zip(det.corners, points)]))
+    dt, dr = cal.pose_delta(probe_pose.T_world_camera, ref.T_frame_camera)
     t_mm, r_deg = float(np.linalg.norm(dt) * 1e3), float(np.rad2deg(np.linalg.norm(dr)))
     failures = [name for name, value, limit in (("reprojection", reprojection, limits.max_reprojection_px),
                                                 ("translation", t_mm, limits.max_translation_mm),
@@ -304,15 +359,14 @@ def run_probe(ctx: BlockContext, det: Detections, intr: cal.IntrinsicsEstimate, 
                                        rotation_delta_rad=dr)
 
 
-def drift_trend(ctx: BlockContext, epoch_id: str, opening: tuple[DriftProbe, cal.ProbeMeasurement | None],
+def drift_trend(ctx: BlockContext, ref: ProbeReference, opening: tuple[DriftProbe, cal.ProbeMeasurement | None],
                 closing: tuple[DriftProbe, cal.ProbeMeasurement | None]) -> DriftTrend:
     """Quarantine from episode times and the drift trend; a passing closing probe quarantines nothing."""
     (p_open, m_open), (p_close, m_close) = opening, closing
-    limits = cal.DriftLimits(ctx.cfg.probe.max_reprojection_px, ctx.cfg.probe.max_translation_mm,
-                             ctx.cfg.probe.max_rotation_deg)
     rate_t = rate_r = None
     if m_open is not None and m_close is not None:
-        t_cross = cal.threshold_crossing(m_open, m_close, limits) if not (p_open.passed and p_close.passed) else None
+        t_cross = (cal.threshold_crossing(m_open, m_close, ref.drift_limits)
+                   if not (p_open.passed and p_close.passed) else None)
         minutes = max(m_close.t - m_open.t, 1e-9) / 60.0
         rate_t = float(np.linalg.norm(m_close.translation_delta_m - m_open.translation_delta_m) * 1e3 / minutes)
         rate_r = float(np.rad2deg(np.linalg.norm(m_close.rotation_delta_rad - m_open.rotation_delta_rad)) / minutes)
@@ -325,7 +379,8 @@ def drift_trend(ctx: BlockContext, epoch_id: str, opening: tuple[DriftProbe, cal
     else:
         t_cross = None
     quarantined = cal.episodes_after(ctx.episodes, t_cross)
-    return DriftTrend(block_id=ctx.block.block_id, epoch_id=epoch_id, t_open=p_open.t_host, t_close=p_close.t_host,
+    return DriftTrend(block_id=ctx.block.block_id, camera=ref.camera, epoch_id=ref.epoch.epoch_id,
+                      t_open=p_open.t_host, t_close=p_close.t_host,
                       translation_rate_mm_per_min=rate_t, rotation_rate_deg_per_min=rate_r,
                       t_threshold_crossing=t_cross, first_quarantined_episode=quarantined[0] if quarantined else None,
                       last_quarantined_episode=quarantined[-1] if quarantined else None,
@@ -349,8 +404,11 @@ def _one(ctx: BlockContext, purpose: str, camera: str, target: str) -> Calibrati
 @dataclass
 class BlockResult:
     epochs: list[CalibrationEpoch]
-    probes: list[DriftProbe]
-    trend: DriftTrend
+    probes: list[DriftProbe] = field(default_factory=list)
+    trends: list[DriftTrend] = field(default_factory=list)
+    links: list[EpisodeCalibrationLink] = field(default_factory=list)
+    not_applicable: list[CalibrationNotApplicable] = field(default_factory=list)
+    unlinked_episodes: list[str] = field(default_factory=list)
 
 
 def calibrate_block(store: RawStore, ctx: BlockContext, fk) -> BlockResult:
@@ -360,10 +418,70 @@ def calibrate_block(store: RawStore, ctx: BlockContext, fk) -> BlockResult:
     det = detect_capture(store, _one(ctx, "calibration", "scene", "fixture_board"))
     ext_epoch, ext = extrinsics_epoch(ctx, det, intr, intr_epoch)
     wrist = hand_eye_epochs(ctx, detect_capture(store, _one(ctx, "calibration", "wrist", "fixture_board")), fk)
-    measured = {purpose: run_probe(ctx, detect_capture(store, _one(ctx, purpose, "scene", "fixture_board")),
-                                   intr, ext, intr_epoch, ext_epoch) for purpose in ("probe_open", "probe_close")}
-    trend = drift_trend(ctx, ext_epoch.epoch_id, measured["probe_open"], measured["probe_close"])
-    return BlockResult([intr_epoch, ext_epoch, *wrist], [p for p, _m in measured.values()], trend)
+    references = [
+        ProbeReference("scene", "world", ext.T_world_camera, ext_epoch, intr_epoch, intr, ctx.cfg.probe),
+        ProbeReference("wrist", "gripper", wrist.T_gripper_camera, wrist.epoch, wrist.intrinsics_epoch,
+                       wrist.intrinsics, ctx.cfg.wrist_probe),
+    ]
+    result = BlockResult([intr_epoch, ext_epoch, wrist.intrinsics_epoch, wrist.epoch])
+    for ref in references:
+        measured = {purpose: run_probe(ctx, detect_capture(store, _one(ctx, purpose, ref.camera, "fixture_board")),
+                                       ref, fk) for purpose in ("probe_open", "probe_close")}
+        result.probes.extend(p for p, _m in measured.values())
+        result.trends.append(drift_trend(ctx, ref, measured["probe_open"], measured["probe_close"]))
+    result.links = [EpisodeCalibrationLink(episode_uuid=u, epochs={e.entity: e.epoch_id for e in result.epochs})
+                    for u in block.episode_uuids]
+    return result
+
+
+# Why an imported block gets no estimate of each kind: the reasons the registry reports.
+IMPORTED_NOT_APPLICABLE = {
+    "extrinsics": "the source holds no views of a surveyed fixture: no camera pose in the world can be estimated",
+    "hand_eye": "the source holds no fiducial views with arm joint positions: no camera-to-gripper transform can "
+                "be estimated",
+    "drift_probes": "the source holds no probe captures at the start and end of its recording: camera motion "
+                    "during it is unknown, and nothing is quarantined for it",
+    "intrinsics_estimate": "the source holds no fiducial captures: intrinsics, where linked, are the source's "
+                           "camera_info as recorded, unverified (residual unknown)",
+}
+
+
+def imported_block(store: RawStore, ctx: BlockContext, session: ImportedSessionRecord) -> BlockResult:
+    """Intrinsics epochs taken from the source's camera_info, one per distinct camera_info; nothing invented."""
+    block = ctx.block
+    groups: dict[tuple[str, str], list[ImportedEpisodeRecord]] = {}
+    records = [store.record(u) for u in block.episode_uuids]
+    for record in records:
+        for camera, info in getattr(record, "camera_info", {}).items():
+            groups.setdefault((camera, sha256_json(info.model_dump())), []).append(record)
+    epochs, by_episode = [], {r.episode_uuid: {} for r in records}
+    for (camera, digest), carriers in groups.items():
+        info = carriers[0].camera_info[camera]
+        refs = sorted({(r.source.file, r.source.sha256, r.source.locator) for r in carriers})
+        size = next((c.width, c.height) for c in carriers[0].cameras if c.name == camera)
+        entity = f"camera.{camera}.intrinsics"
+        epoch = CalibrationEpoch(
+            epoch_id=f"{entity}@{block.block_id}#{digest[:12]}", entity=entity, algorithm="source_camera_info",
+            algorithm_version=f"{session.source.format}-{session.source.format_version}"
+                              f"+{session.source.importer_version}",
+            input_sample_hash=sha256_json({"camera_info": info.model_dump(), "sources": refs}),
+            input_sources=[f"{file}#{locator}" if locator else file for file, _sha, locator in refs],
+            parameters={"K": info.K, "dist": info.distortion, "image_size": [float(v) for v in size]},
+            settings={"distortion_model": info.distortion_model, "source_field": info.source},
+            residual=None, validation_poses=0, operator=None, time=None,
+            first_episode=carriers[0].episode_uuid, last_episode=carriers[-1].episode_uuid, block_id=block.block_id)
+        epochs.append(epoch)
+        for record in carriers:
+            by_episode[record.episode_uuid][entity] = epoch.epoch_id
+    unlinked = [uuid for uuid, linked in by_episode.items() if not linked]
+    not_applicable = [CalibrationNotApplicable(block_id=block.block_id, item=item, reason=reason)
+                      for item, reason in IMPORTED_NOT_APPLICABLE.items()]
+    if unlinked:
+        not_applicable.append(CalibrationNotApplicable(
+            block_id=block.block_id, item="camera_info",
+            reason=f"{len(unlinked)} of {len(records)} episodes carry no camera_info: linked to no epoch"))
+    return BlockResult(epochs, links=[EpisodeCalibrationLink(episode_uuid=u, epochs=e) for u, e in by_episode.items()],
+                       not_applicable=not_applicable, unlinked_episodes=unlinked)
 
 
 def calibrate_session(store_root: Path, cfg: CalibrateConfig) -> CalibrationRegistry:
@@ -373,7 +491,7 @@ def calibrate_session(store_root: Path, cfg: CalibrateConfig) -> CalibrationRegi
     store = RawStore(store_root)
     session = store.session()
     fk = None
-    epochs, probes, links, drift, quarantined, uncalibrated = [], [], [], [], [], []
+    results, uncalibrated = [], []
     for b, block in enumerate(session.blocks):
         records = [store.record(u) for u in block.episode_uuids]
         ctx = BlockContext(block, [(r.episode_uuid, r.t_start, r.t_end) for r in records],
@@ -382,39 +500,46 @@ def calibrate_session(store_root: Path, cfg: CalibrateConfig) -> CalibrationRegi
         if not block.captures:
             # Imported recordings carry no fiducial captures: nothing can be estimated, nothing is invented.
             uncalibrated.append(block.block_id)
-            links.extend(EpisodeCalibrationLink(episode_uuid=u, epochs={}) for u in block.episode_uuids)
+            results.append(imported_block(store, ctx, session) if isinstance(session, ImportedSessionRecord)
+                           else BlockResult([], links=[EpisodeCalibrationLink(episode_uuid=u, epochs={})
+                                                       for u in block.episode_uuids],
+                                            unlinked_episodes=list(block.episode_uuids)))
             continue
         if fk is None:
             if not session.robot:
                 raise InputError(store_root / "manifest.json", "hand-eye needs the robot model; session names none",
                                  field="robot")
             fk = ForwardKinematics(session.robot)
-        result = calibrate_block(store, ctx, fk)
-        epochs.extend(result.epochs)
-        probes.extend(result.probes)
-        drift.append(result.trend)
-        quarantined.extend(result.trend.quarantined_episodes)
-        links.extend(EpisodeCalibrationLink(episode_uuid=u, epochs={e.entity: e.epoch_id for e in result.epochs})
-                     for u in block.episode_uuids)
+        results.append(calibrate_block(store, ctx, fk))
         progress("calibrate", b + 1, len(session.blocks), block.block_id)
-    return CalibrationRegistry(epochs=epochs, probes=probes, links=links, quarantined_episodes=quarantined,
-                               drift=drift, uncalibrated_blocks=uncalibrated)
+    drift = [t for r in results for t in r.trends]
+    # An episode quarantined by both cameras' trends is listed once, in session order.
+    quarantined = list(dict.fromkeys(u for t in drift for u in t.quarantined_episodes))
+    return CalibrationRegistry(epochs=[e for r in results for e in r.epochs], probes=[p for r in results for p in r.probes],
+                               links=[link for r in results for link in r.links], quarantined_episodes=quarantined,
+                               drift=drift, uncalibrated_blocks=uncalibrated,
+                               unlinked_episodes=[u for r in results for u in r.unlinked_episodes],
+                               not_applicable=[n for r in results for n in r.not_applicable])
 
 
 def summary(registry: CalibrationRegistry) -> dict:
     """A few scalars for `dvc exp show`; per-epoch detail stays in the registry."""
     def worst(entity_suffix: str, key: str) -> float | None:
-        values = [e.residual[key] for e in registry.epochs if e.entity.endswith(entity_suffix) and key in e.residual]
+        values = [e.residual[key] for e in registry.epochs
+                  if e.entity.endswith(entity_suffix) and e.residual and key in e.residual]
         return round(max(values), 4) if values else None
 
     return {
         "epochs": len(registry.epochs),
-        "max_rms_px": round(max((e.residual["rms_px"] for e in registry.epochs), default=0.0), 4),
+        "max_rms_px": worst("", "rms_px"),
         "scene_extrinsics_sigma_mm_max": worst("scene.extrinsics", "sigma_translation_mm"),
         "hand_eye_fixture_disagreement_mm_max": worst("hand_eye", "fixture_disagreement_mm"),
         "probes_failed": sum(not p.passed for p in registry.probes),
+        "wrist_probes_failed": sum(not p.passed for p in registry.probes if p.camera == "wrist"),
         "quarantined_episodes": len(registry.quarantined_episodes),
+        "source_intrinsics_epochs": sum(e.algorithm == "source_camera_info" for e in registry.epochs),
         "uncalibrated_blocks": len(registry.uncalibrated_blocks),
+        "unlinked_episodes": len(registry.unlinked_episodes),
     }
 
 

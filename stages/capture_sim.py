@@ -4,10 +4,11 @@ Operators x object instances x repetitions are demonstrated in MuJoCo through
 device -> mapper (mink IK) -> safety projection -> controller; the recorder stamps
 every stream on its own clock and writes the raw session. Each collection block
 (one per operator and scene) is a calibration epoch: the scene camera is remounted
-(a few mm / a fraction of a degree off its drawing) and then creeps slowly; the block
-opens with calibration captures (free-held board for intrinsics, a surveyed fixture
-board for the scene camera's extrinsics and the wrist camera's hand-eye) and a drift
-probe, and closes with a second probe. Ground truth (true clocks, camera poses,
+(a few mm / a fraction of a degree off its drawing) and the wrist camera's bracket
+re-seated (its hand-eye off by about a millimetre), and both then creep slowly; the
+block opens with calibration captures (free-held board for intrinsics, a surveyed
+fixture board for the scene camera's extrinsics and the wrist camera's hand-eye) and a
+drift probe of each camera, and closes with a second pair of probes. Ground truth (true clocks, camera poses,
 physical outcome) goes to a separate directory that no pipeline stage reads.
 """
 
@@ -113,19 +114,20 @@ class FixtureConfig(StrictModel):
 
 
 class LooseMountConfig(StrictModel):
-    """A block whose scene-camera mount creeps far faster than usual (a loose clamp): the drift fault."""
+    """A block whose camera mount creeps far faster than usual (a loose clamp): the drift fault."""
 
     block: int = Field(ge=0, description="block index in plan order")
     drift_mm_per_min: float = Field(ge=0)
     drift_deg_per_min: float = Field(ge=0)
 
 
-class SceneCameraMountConfig(StrictModel):
-    """Where the scene camera really is: a new mount offset every block, then a slow drift within it."""
+class CameraMountConfig(StrictModel):
+    """Where a camera really is: a new mount offset every block, then a slow drift within it. The scene
+    camera's offset is taken in the world, the wrist camera's in the tool (tcp) frame: its hand-eye."""
 
     offset_mm: float = Field(ge=0, description="std per axis of the mount position error, redrawn each block")
     offset_deg: float = Field(ge=0, description="std per axis of the mount rotation error, redrawn each block")
-    drift_mm_per_min: float = Field(ge=0, description="camera-centre creep within a block (thermal, sag)")
+    drift_mm_per_min: float = Field(ge=0, description="camera-centre creep within a block (thermal, sag, slip)")
     drift_deg_per_min: float = Field(ge=0)
     loose_blocks: list[LooseMountConfig] = Field(default_factory=list)
 
@@ -140,7 +142,17 @@ class CalibrationCaptureConfig(StrictModel):
     fixture: FixtureConfig
     fixture_views: int = Field(ge=1, description="frames of the fixture board for the scene camera's extrinsics")
     hand_eye_views: int = Field(ge=3, description="arm poses with the wrist camera viewing the fixture")
-    mount: SceneCameraMountConfig
+    wrist_probe_views: int = Field(ge=1, description="arm poses per wrist drift probe: the first hand-eye poses, "
+                                                     "revisited")
+    mount: CameraMountConfig = Field(description="the scene camera's mount")
+    wrist_mount: CameraMountConfig = Field(description="the wrist camera's bracket on the gripper")
+
+    @model_validator(mode="after")
+    def _probe_poses_are_known(self) -> "CalibrationCaptureConfig":
+        if self.wrist_probe_views > self.hand_eye_views:
+            raise ValueError(f"capture.calibration.wrist_probe_views: {self.wrist_probe_views} probe poses, but only "
+                             f"{self.hand_eye_views} hand-eye poses are planned to revisit")
+        return self
 
 
 class InterventionConfig(StrictModel):
@@ -239,9 +251,11 @@ class CaptureParams(StrictModel):
         if beyond:
             raise ValueError(f"capture.scenarios/faults: episode(s) {beyond} beyond the plan's {n_episodes} episodes")
         n_blocks = len(cap.roster) * len(cap.scene_ids)
-        loose = [m.block for m in cap.calibration.mount.loose_blocks if m.block >= n_blocks]
-        if loose:
-            raise ValueError(f"capture.calibration.mount.loose_blocks: block(s) {loose} beyond the plan's {n_blocks} blocks")
+        for key in ("mount", "wrist_mount"):
+            loose = [m.block for m in getattr(cap.calibration, key).loose_blocks if m.block >= n_blocks]
+            if loose:
+                raise ValueError(f"capture.calibration.{key}.loose_blocks: block(s) {loose} beyond the plan's "
+                                 f"{n_blocks} blocks")
         missing_clocks = {"device", "controller", "gripper", "ft_sensor", "camera_wrist", "camera_scene"} - set(cap.clocks)
         if missing_clocks:
             raise ValueError(f"capture.clocks: missing {sorted(missing_clocks)}")
@@ -276,11 +290,13 @@ def safety_limits(params: CaptureParams, item: dict) -> SafetyLimitsRecord:
                               velocity_scale=robot.velocity_scale, force_limit_n=robot.force_limit_n, bounded=False)
 
 
-def sim_spec(params: CaptureParams, item: dict, scene_camera: np.ndarray | None = None):
+def sim_spec(params: CaptureParams, item: dict, scene_camera: np.ndarray | None = None,
+             wrist_camera: np.ndarray | None = None):
     """Translate params (robot, task card, capture) into the simulator's episode spec.
 
-    `scene_camera` is the scene camera's true T_world_camera for this episode (see `SceneCameraMount`);
-    None renders it at its designed pose."""
+    `scene_camera` is the scene camera's true T_world_camera for this episode (see `SceneCameraMount`),
+    `wrist_camera` the wrist camera's true T_tcp_camera (`WristCameraMount`); None renders a camera at its
+    designed pose."""
     import dataclasses
 
     from demogate.sim.board import mujoco_camera_mount
@@ -288,7 +304,7 @@ def sim_spec(params: CaptureParams, item: dict, scene_camera: np.ndarray | None 
     from demogate.sim.evaluator import InsertionTolerances
     from demogate.sim.operator import OperatorSpec
     from demogate.sim.safety import SafetyLimits
-    from demogate.sim.scene import SCENES, PegSpec
+    from demogate.sim.scene import SCENES, PegSpec, get_robot, tcp_in_gripper_root
 
     cap, task, robot = params.capture, params.task, params.robot
     peg = task.object_instances[item["object"]]
@@ -296,6 +312,9 @@ def sim_spec(params: CaptureParams, item: dict, scene_camera: np.ndarray | None 
     scene = SCENES[item["scene"]]
     if scene_camera is not None:
         scene = dataclasses.replace(scene, scene_camera_mount=mujoco_camera_mount(scene_camera))
+    if wrist_camera is not None:
+        T_root_camera = tcp_in_gripper_root(get_robot(robot.name)) @ np.asarray(wrist_camera, float)
+        scene = dataclasses.replace(scene, wrist_camera_mount=mujoco_camera_mount(T_root_camera))
     rates = cap.rates_hz
     return EpisodeSimSpec(
         robot=robot.name,
@@ -363,18 +382,22 @@ def simulate_and_record(params: CaptureParams, item: dict, t_host_start: float, 
     """Both halves in this process: fine for inspection, but see capture_session for byte-identical videos."""
     from demogate.sim.episode import simulate_episode
 
-    mount = SceneCameraMount(params, item["block"], item["scene"], block_schedule(params)[item["block"]]["mount"])
-    sim = simulate_episode(sim_spec(params, item, mount.pose(t_host_start)))
+    t_mount = block_schedule(params)[item["block"]]["mount"]
+    mount = SceneCameraMount(params, item["block"], item["scene"], t_mount)
+    wrist = WristCameraMount(params, item["block"], t_mount)
+    sim = simulate_episode(sim_spec(params, item, mount.pose(t_host_start), wrist.pose(t_host_start)))
     truth = record(params, item, t_host_start, sim, out_dir)
     truth["scene_camera"] = mount.episode_truth(t_host_start, truth["duration_s"])
+    truth["wrist_camera"] = wrist.episode_truth(t_host_start, truth["duration_s"])
     return truth
 
 
 def _simulate_job(args):
     from demogate.sim.episode import simulate_episode
 
-    params_json, item, scene_camera = args
-    return simulate_episode(sim_spec(CaptureParams.model_validate_json(params_json), item, np.array(scene_camera)))
+    params_json, item, scene_camera, wrist_camera = args
+    return simulate_episode(sim_spec(CaptureParams.model_validate_json(params_json), item, np.array(scene_camera),
+                                     np.array(wrist_camera)))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -387,6 +410,9 @@ def _simulate_job(args):
 EPISODE_SLOT_S = 30.0
 BLOCK_CALIBRATION_S = 60.0
 CAPTURE_LEAD_S = {"mount": 55.0, "intrinsics": 50.0, "extrinsics": 40.0, "hand_eye": 30.0, "probe_open": 5.0}
+# Each drift probe views the fixture with the scene camera, then with the wrist camera from the arm's
+# probe poses this long after.
+WRIST_PROBE_AFTER_S = 3.0
 
 
 def episode_starts(plan: list[dict]) -> list[float]:
@@ -404,23 +430,19 @@ def block_schedule(params: CaptureParams) -> dict[int, dict[str, float]]:
                 "probe_close": max(ts) + EPISODE_SLOT_S - 2.0} for b, ts in spans.items()}
 
 
-class SceneCameraMount:
-    """The scene camera's true pose over one block: designed pose + this block's mount error + drift.
+class CameraMount:
+    """A camera's true pose over one block: designed pose + this block's mount error + drift.
 
     Remounting puts the camera a few mm / a fraction of a degree off its drawing, a fresh error every
-    block (seeded by the session seed and block); within the block the mount creeps at a constant rate
-    along a seeded direction (translation of the camera centre, rotation about a seeded axis through it),
-    faster on a block listed as loose."""
+    block (seeded by the session seed, the block and the camera); within the block the mount creeps at a
+    constant rate along a seeded direction (translation of the camera centre, rotation about a seeded axis
+    through it), faster on a block listed as loose. Poses are T_<parent>_camera, OpenCV axes."""
 
-    def __init__(self, params: CaptureParams, block: int, scene_id: str, t_mount: float):
-        from demogate.calibration import make_transform
-        from demogate.sim.scene import SCENES, look_at_quat, quat_to_mat
+    parent = ""  # the frame the mount holds the camera in, as truth keys name it
 
-        cfg = params.capture.calibration.mount
-        scene = SCENES[scene_id]
-        R_design = quat_to_mat(look_at_quat(scene.scene_camera_eye, scene.scene_camera_target)) @ np.diag([1., -1., -1.])
-        self.T_design = make_transform(R_design, scene.scene_camera_eye)
-        rng = np.random.default_rng([params.capture.seed, block, 5])
+    def __init__(self, cfg: CameraMountConfig, seed: list[int], T_design: np.ndarray, block: int, t_mount: float):
+        self.T_design = T_design
+        rng = np.random.default_rng(seed)
         self.offset_m = rng.normal(0.0, cfg.offset_mm * 1e-3, 3)
         self.offset_rad = rng.normal(0.0, np.deg2rad(cfg.offset_deg), 3)
         direction, axis = rng.normal(size=3), rng.normal(size=3)
@@ -432,7 +454,7 @@ class SceneCameraMount:
         self.t_mount = t_mount
 
     def pose(self, t: float) -> np.ndarray:
-        """True T_world_camera (OpenCV axes) at host time t."""
+        """True T_<parent>_camera (OpenCV axes) at host time t."""
         from demogate.calibration import make_transform, rotation
 
         minutes = max(t - self.t_mount, 0.0) / 60.0
@@ -442,17 +464,48 @@ class SceneCameraMount:
         return make_transform(R, p)
 
     def truth(self) -> dict:
-        return {"T_world_camera_design": self.T_design.tolist(), "offset_mm": (self.offset_m * 1e3).tolist(),
+        return {f"T_{self.parent}_camera_design": self.T_design.tolist(), "offset_mm": (self.offset_m * 1e3).tolist(),
                 "offset_rotvec_deg": np.rad2deg(self.offset_rad).tolist(), "t_mount": self.t_mount,
                 "drift_mm_per_min": self.drift_mm_per_min, "drift_deg_per_min": self.drift_deg_per_min,
                 "drift_direction": self.drift_direction.tolist(), "drift_axis": self.drift_axis.tolist()}
 
     def episode_truth(self, t_start: float, duration_s: float) -> dict:
-        # The simulator holds a camera still within an episode, so frames render at the start pose; the
-        # end pose says how far the mount crept meanwhile (microns by default).
-        return {"t_start": t_start, "t_end": t_start + duration_s, "T_world_camera_rendered": self.pose(t_start).tolist(),
-                "T_world_camera_start": self.pose(t_start).tolist(),
-                "T_world_camera_end": self.pose(t_start + duration_s).tolist()}
+        # The simulator holds a camera mount still within an episode, so frames render at the start pose;
+        # the end pose says how far the mount crept meanwhile (microns by default).
+        key = f"T_{self.parent}_camera"
+        return {"t_start": t_start, "t_end": t_start + duration_s, f"{key}_rendered": self.pose(t_start).tolist(),
+                f"{key}_start": self.pose(t_start).tolist(), f"{key}_end": self.pose(t_start + duration_s).tolist()}
+
+
+class SceneCameraMount(CameraMount):
+    """The scene camera on its stand: T_world_camera."""
+
+    parent = "world"
+
+    def __init__(self, params: CaptureParams, block: int, scene_id: str, t_mount: float):
+        from demogate.calibration import make_transform
+        from demogate.sim.scene import SCENES, look_at_quat, quat_to_mat
+
+        scene = SCENES[scene_id]
+        R_design = quat_to_mat(look_at_quat(scene.scene_camera_eye, scene.scene_camera_target)) @ np.diag([1., -1., -1.])
+        super().__init__(params.capture.calibration.mount, [params.capture.seed, block, 5],
+                         make_transform(R_design, scene.scene_camera_eye), block, t_mount)
+
+
+class WristCameraMount(CameraMount):
+    """The wrist camera on its bracket: T_gripper_camera, the gripper frame being the tcp (the hand-eye)."""
+
+    parent = "gripper"
+
+    def __init__(self, params: CaptureParams, block: int, t_mount: float):
+        from demogate.calibration import invert
+        from demogate.sim.board import camera_mount_transform
+        from demogate.sim.scene import get_robot, tcp_in_gripper_root, wrist_camera_design
+
+        robot = get_robot(params.robot.name)
+        T_design = invert(tcp_in_gripper_root(robot)) @ camera_mount_transform(*wrist_camera_design(robot))
+        super().__init__(params.capture.calibration.wrist_mount, [params.capture.seed, block, 7], T_design, block,
+                         t_mount)
 
 
 def _board_job(args):
@@ -470,6 +523,7 @@ def _board_job(args):
                           yaw_deg=cal.fixture.yaw_deg)
     T_world_board = fixture.T_world_board()
     mount = SceneCameraMount(params, block, scene_id, times["mount"])
+    wrist_mount = WristCameraMount(params, block, times["mount"])
     size = (params.capture.image.height * cal.capture_scale, params.capture.image.width * cal.capture_scale)
     rng = np.random.default_rng([params.capture.seed, block, 31])
     captures: dict[str, dict] = {}
@@ -484,6 +538,24 @@ def _board_job(args):
                           "images": [rig.render("scene", cal.pixel_noise, rng) for _ in range(n_frames)]}
         truth["captures"][name] = {"t_host": t, "T_world_camera": mount.pose(t).tolist()}
 
+    def wrist_probe(name, purpose, t):
+        # The arm revisits the first hand-eye poses: known joint positions, the fixture in view.
+        rig.set_wrist_camera(wrist_mount.pose(t))
+        joints_probe, images, wrist_poses = joints[:cal.wrist_probe_views], [], []
+        for q in joints_probe:
+            rig.set_arm(q)
+            if not rig.board_in_view("wrist", T_world_board):
+                raise RuntimeError(f"fixture board left the wrist view of a probe pose in block {block}; "
+                                   "the wrist mount moved too far (capture.calibration.wrist_mount)")
+            images.append(rig.render("wrist", cal.pixel_noise, rng))
+            wrist_poses.append(rig.T_world_camera("wrist").tolist())
+        T_tcp_wrist_now = invert(rig.T_world_site("tcp")) @ rig.T_world_camera("wrist")
+        rig.set_arm(rig.home_qpos[rig.arm_qpos_adr])
+        captures[name] = {"purpose": purpose, "camera": "wrist", "target": "fixture_board", "t_host": t,
+                          "images": images, "joint_positions": [q.tolist() for q in joints_probe]}
+        truth["captures"][name] = {"t_host": t, "T_world_camera": wrist_poses,
+                                   "T_gripper_camera": T_tcp_wrist_now.tolist()}
+
     with CalibrationRig(params.robot.name, scene_id, board, size) as rig:
         t = times["intrinsics"]
         rig.set_scene_camera(mount.pose(t))
@@ -494,7 +566,9 @@ def _board_job(args):
                                                  "T_world_board": [T.tolist() for _, T in views]}
         rig.place_board(T_world_board)
         scene_capture("extrinsics_scene", "calibration", cal.fixture_views, times["extrinsics"])
-        # Hand-eye: the scene camera plays no part; the arm visits poses with the fixture in the wrist view.
+        # Hand-eye: the scene camera plays no part; the arm visits poses with the fixture in the wrist view,
+        # the wrist camera where its bracket is at that time.
+        rig.set_wrist_camera(wrist_mount.pose(times["hand_eye"]))
         joints = plan_hand_eye_poses(rig, T_world_board, cal.hand_eye_views, rng)
         images, wrist_poses = [], []
         for q in joints:
@@ -507,8 +581,9 @@ def _board_job(args):
                                       "t_host": times["hand_eye"], "images": images,
                                       "joint_positions": [q.tolist() for q in joints]}
         truth["captures"]["hand_eye_wrist"] = {"t_host": times["hand_eye"], "T_world_camera": wrist_poses}
-        scene_capture("probe_open", "probe_open", cal.probe_views, times["probe_open"])
-        scene_capture("probe_close", "probe_close", cal.probe_views, times["probe_close"])
+        for purpose in ("probe_open", "probe_close"):
+            scene_capture(purpose, purpose, cal.probe_views, times[purpose])
+            wrist_probe(f"{purpose}_wrist", purpose, times[purpose] + WRIST_PROBE_AFTER_S)
         w, h = params.capture.image.width, params.capture.image.height
         truth.update({
             # K at the stream resolution (what episodes record) and at the calibration-capture resolution.
@@ -519,6 +594,7 @@ def _board_job(args):
             "fixture": {"fixture_id": fixture.fixture_id, "version": fixture.version,
                         "T_world_board": T_world_board.tolist()},
             "mount": mount.truth(),
+            "wrist_mount": wrist_mount.truth(),
         })
     for camera in ("scene", "wrist"):
         K_capture = np.array(truth[camera]["K"])
@@ -583,6 +659,8 @@ def capture_session(params: CaptureParams, out_dir: Path, truth_dir: Path) -> di
     first_item = {bid: next(i for i in plan if i["block_id"] == bid) for bid in block_ids}
     mounts = {bid: SceneCameraMount(params, it["block"], it["scene"], schedule[it["block"]]["mount"])
               for bid, it in first_item.items()}
+    wrist_mounts = {bid: WristCameraMount(params, it["block"], schedule[it["block"]]["mount"])
+                    for bid, it in first_item.items()}
     truths, blocks = [], []
     # Raw records must be byte-identical for the same config and seed. x264 output was seen to
     # depend on what its process had rendered or encoded before, so every video is encoded in a
@@ -594,8 +672,9 @@ def capture_session(params: CaptureParams, out_dir: Path, truth_dir: Path) -> di
         def encode(path, frames, **kwargs):
             encoder.submit(encode_video, path, frames, **kwargs).result()
 
-        # Each episode renders from the scene camera where the mount has crept to at its start.
-        episodes = pool.map(_simulate_job, [(params_json, item, mounts[item["block_id"]].pose(t).tolist())
+        # Each episode renders from the cameras where their mounts have crept to at its start.
+        episodes = pool.map(_simulate_job, [(params_json, item, mounts[item["block_id"]].pose(t).tolist(),
+                                             wrist_mounts[item["block_id"]].pose(t).tolist())
                                             for item, t in zip(plan, starts)])
         # Calibration captures queue behind the episodes in the same workers.
         board_jobs = [pool.submit(_board_job, (params_json, it["block"], it["scene"], schedule[it["block"]]))
@@ -603,6 +682,7 @@ def capture_session(params: CaptureParams, out_dir: Path, truth_dir: Path) -> di
         for i, (item, t_start, sim) in enumerate(zip(plan, starts, episodes)):
             truth = record(params, item, t_start, sim, out_dir, encode)
             truth["scene_camera"] = mounts[item["block_id"]].episode_truth(t_start, truth["duration_s"])
+            truth["wrist_camera"] = wrist_mounts[item["block_id"]].episode_truth(t_start, truth["duration_s"])
             truths.append(truth)
             progress("capture_sim", i + 1, len(plan), item["uuid"])
         boards = [job.result() for job in board_jobs]
@@ -612,8 +692,10 @@ def capture_session(params: CaptureParams, out_dir: Path, truth_dir: Path) -> di
         records = write_captures(params, block_id, first_item[block_id]["operator_id"], captures, out_dir)
         blocks.append(CollectionBlock(block_id=block_id, episode_uuids=[i["uuid"] for i in items], captures=records))
         camera_truth["captures"] = {f"{block_id}_{name}": v for name, v in camera_truth["captures"].items()}
-        camera_truth["episodes"] = {t["episode_uuid"]: t["scene_camera"] for t in truths
-                                    if t["episode_uuid"] in {i["uuid"] for i in items}}
+        in_block = {i["uuid"] for i in items}
+        camera_truth["episodes"] = {t["episode_uuid"]: t["scene_camera"] for t in truths if t["episode_uuid"] in in_block}
+        camera_truth["wrist_episodes"] = {t["episode_uuid"]: t["wrist_camera"] for t in truths
+                                          if t["episode_uuid"] in in_block}
         cameras_by_block[block_id] = camera_truth
     write_model(out_dir / "session.json", SessionRecord(
         session_id=cap.session_id, robot=params.robot.name, task_card_version=params.task.card_version,

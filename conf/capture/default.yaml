@@ -24,13 +24,14 @@ clocks:                       # true offsets/drift of each domain vs the host; t
   camera_wrist: {offset_s: 0.0210, drift_ppm: 15.0, probe_sigma_s: 0.0008}
   camera_scene: {offset_s: -0.0150, drift_ppm: 15.0, probe_sigma_s: 0.0008}
 transport_ms: {device: 2.0, joint_state: 1.0, gripper: 5.0, force: 1.5}
-calibration:                  # every block is a calibration epoch (stages/capture_sim.py, SceneCameraMount)
+calibration:                  # every block is a calibration epoch (stages/capture_sim.py, CameraMount)
   board: {inner_corners: [7, 4], square_m: 0.03}   # odd corner sum: the print fixes the corner order
   board_views: 24             # free-held board views: scene-camera intrinsics
   fixture: {fixture_id: board_stand_a, version: stand-v1, centre_m: [0.20, 0.0, 0.06], tilt_deg: 20.0}
   fixture_views: 3            # frames of the fixture board: scene-camera extrinsics
   hand_eye_views: 18          # arm poses with the wrist camera on the fixture: wrist intrinsics + hand-eye
   probe_views: 3              # frames of the fixture board per drift probe
+  wrist_probe_views: 3        # arm poses per wrist drift probe (the first hand-eye poses, revisited)
   capture_scale: 5            # calibration images at 5x the stream size (480x480): the sensor's native resolution
   pixel_noise: 1.0            # sensor noise on calibration images, std in 8-bit DN
   mount:                      # scene camera: a new mount error per block, then a slow creep within it
@@ -39,6 +40,12 @@ calibration:                  # every block is a calibration epoch (stages/captu
     drift_mm_per_min: 0.02
     drift_deg_per_min: 0.002
     loose_blocks: []          # e.g. [{block: 1, drift_mm_per_min: 3.0, drift_deg_per_min: 0.3}]: a loose clamp
+  wrist_mount:                # wrist camera bracket (hand-eye, tool frame): re-seated every block, creeps with use
+    offset_mm: 1.0
+    offset_deg: 0.15
+    drift_mm_per_min: 0.01
+    drift_deg_per_min: 0.001
+    loose_blocks: []          # e.g. [{block: 1, drift_mm_per_min: 1.5, drift_deg_per_min: 0.15}]: a loose clamp
 bounded_first_block:          # Gate C: the session's first block under reduced workspace and speed
   enabled: true
   workspace_min_m: [0.30, -0.30, 0.02]

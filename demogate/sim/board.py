@@ -44,6 +44,7 @@ from demogate.sim.scene import (  # noqa: E402
     build_spec,
     get_robot,
     mat_to_quat,
+    quat_to_mat,
 )
 
 _CV_FROM_MJ = np.diag([1.0, -1.0, -1.0])
@@ -128,11 +129,16 @@ def camera_pose_world(model: mujoco.MjModel, data: mujoco.MjData, camera: str) -
     return T
 
 
-def mujoco_camera_mount(T_world_camera: np.ndarray) -> tuple[float, ...]:
-    """T_world_camera (OpenCV axes) -> (x, y, z, qw, qx, qy, qz) of a MuJoCo camera on the world body,
-    the form `SceneSpec.scene_camera_mount` takes."""
-    quat = mat_to_quat(np.asarray(T_world_camera)[:3, :3] @ _CV_FROM_MJ)
-    return tuple(float(v) for v in (*np.asarray(T_world_camera)[:3, 3], *quat))
+def mujoco_camera_mount(T_parent_camera: np.ndarray) -> tuple[float, ...]:
+    """T_parent_camera (OpenCV axes) -> (x, y, z, qw, qx, qy, qz) of a MuJoCo camera in its parent body's
+    frame, the form `SceneSpec.scene_camera_mount` (world body) and `wrist_camera_mount` (gripper root) take."""
+    quat = mat_to_quat(np.asarray(T_parent_camera)[:3, :3] @ _CV_FROM_MJ)
+    return tuple(float(v) for v in (*np.asarray(T_parent_camera)[:3, 3], *quat))
+
+
+def camera_mount_transform(pos, quat) -> np.ndarray:
+    """(position, MuJoCo wxyz quaternion) of a camera in its parent body -> T_parent_camera, OpenCV axes."""
+    return make_transform(quat_to_mat(quat) @ _CV_FROM_MJ, pos)
 
 
 def _board_model(robot: RobotSpec, scene: SceneSpec, board: BoardSpec, width: int, height: int) -> mujoco.MjModel:
@@ -249,6 +255,17 @@ class CalibrationRig:
         if self.model.cam_bodyid[cid] != 0:
             raise ValueError("the scene camera is expected on the world body")
         pose = mujoco_camera_mount(T_world_camera)
+        self.model.cam_pos[cid] = pose[:3]
+        self.model.cam_quat[cid] = pose[3:]
+        mujoco.mj_forward(self.model, self.data)
+
+    def set_wrist_camera(self, T_tcp_camera: np.ndarray) -> None:
+        """Remount the wrist camera so that its pose in the tool (tcp) frame is `T_tcp_camera`: the true
+        hand-eye of a perturbed bracket. The camera stays on its gripper body and moves with the arm."""
+        cid = self.model.camera("wrist").id
+        body = self.data.body(int(self.model.cam_bodyid[cid]))
+        T_body_tcp = invert(make_transform(body.xmat.reshape(3, 3), body.xpos)) @ self.T_world_site("tcp")
+        pose = mujoco_camera_mount(T_body_tcp @ np.asarray(T_tcp_camera, float))
         self.model.cam_pos[cid] = pose[:3]
         self.model.cam_quat[cid] = pose[3:]
         mujoco.mj_forward(self.model, self.data)
@@ -458,6 +475,7 @@ __all__ = [
     "board_model_for",
     "board_png",
     "camera_intrinsics",
+    "camera_mount_transform",
     "camera_pose_world",
     "mujoco_camera_mount",
     "plan_hand_eye_poses",

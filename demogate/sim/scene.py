@@ -169,6 +169,10 @@ class SceneSpec:
     # the designed eye/target look-at. Calibration epochs set it, because a remounted or drifting camera is
     # not where the drawing says (capture_sim's mount model; demogate.sim.board.mujoco_camera_mount).
     scene_camera_mount: tuple[float, float, float, float, float, float, float] | None = None
+    # The wrist camera as actually mounted on the gripper root (position + MuJoCo wxyz quaternion in that
+    # body's frame). None: the designed bracket (`wrist_camera_design`). A remounted bracket sits off its
+    # drawing too (capture_sim's wrist mount model).
+    wrist_camera_mount: tuple[float, float, float, float, float, float, float] | None = None
     # Hole fixture and peg bins, in the robot base frame (x forward, y left), metres.
     hole_xy_base: tuple[float, float] = (0.50, 0.15)
     hole_side_m: float = 0.025  # square opening; a 20 mm peg has 2.5 mm clearance per side
@@ -235,6 +239,24 @@ def look_at_quat(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     right /= np.linalg.norm(right)
     cam_up = np.cross(right, fwd)
     return mat_to_quat(np.column_stack([right, cam_up, -fwd]))
+
+
+def wrist_camera_design(robot: RobotSpec) -> tuple[np.ndarray, np.ndarray]:
+    """The wrist camera's designed bracket: (position, MuJoCo wxyz quaternion) in the gripper root frame.
+
+    Beside the hand, off the closing axis, looking down the fingers at the grasp zone."""
+    side = np.zeros(3)
+    side[1 - robot.closing_axis] = 1.0
+    cam_pos = robot.wrist_camera_offset_m[0] * side + np.array([0.0, 0.0, robot.wrist_camera_offset_m[1]])
+    cam_target = np.array([0.0, 0.0, robot.tcp_offset_m + 0.05])
+    return cam_pos, look_at_quat(cam_pos, cam_target, up=side)
+
+
+def tcp_in_gripper_root(robot: RobotSpec) -> np.ndarray:
+    """T_gripperroot_tcp (4x4): the tcp site sits on the gripper root's z axis, axes aligned."""
+    T = np.eye(4)
+    T[2, 3] = robot.tcp_offset_m
+    return T
 
 
 def base_to_world(robot: RobotSpec, p_base: np.ndarray) -> np.ndarray:
@@ -401,16 +423,11 @@ def build_spec(robot: RobotSpec, scene: SceneSpec, peg: PegSpec) -> mujoco.MjSpe
     base_frame.attach_body(rspec.body("base"), ROBOT_PREFIX, "")
 
     groot = spec.body(GRIPPER_PREFIX + robot.gripper_root)
-    groot.add_site(name="tcp", pos=[0, 0, robot.tcp_offset_m], size=[0.004] * 3, rgba=[1, 0, 1, 0.6], group=3)
+    groot.add_site(name="tcp", pos=list(tcp_in_gripper_root(robot)[:3, 3]), size=[0.004] * 3, rgba=[1, 0, 1, 0.6], group=3)
     groot.add_site(name="ft_site", pos=[0, 0, 0], size=[0.004] * 3, group=3)
-    # Wrist camera: beside the hand, off the closing axis, looking down the fingers at the grasp zone.
-    side = np.zeros(3)
-    side[1 - robot.closing_axis] = 1.0
-    cam_pos = robot.wrist_camera_offset_m[0] * side + np.array([0.0, 0.0, robot.wrist_camera_offset_m[1]])
-    cam_target = np.array([0.0, 0.0, robot.tcp_offset_m + 0.05])
-    groot.add_camera(
-        name="wrist", pos=list(cam_pos), quat=list(look_at_quat(cam_pos, cam_target, up=side)), fovy=70.0,
-    )
+    wrist_pos, wrist_quat = (wrist_camera_design(robot) if scene.wrist_camera_mount is None
+                             else (scene.wrist_camera_mount[:3], scene.wrist_camera_mount[3:]))
+    groot.add_camera(name="wrist", pos=list(wrist_pos), quat=list(wrist_quat), fovy=70.0)
     if scene.scene_camera_mount is None:
         scene_pos, scene_quat = scene.scene_camera_eye, look_at_quat(scene.scene_camera_eye, scene.scene_camera_target)
     else:
