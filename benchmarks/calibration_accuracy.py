@@ -9,7 +9,10 @@ For every block of a finished run (capture_sim -> ingest -> calibrate) it prints
   the floor itself only moves with the capture (resolution, board size, viewing angle);
 - wrist hand-eye: estimated vs true T_gripper_camera (mm, deg) and its floor (calibrateHandEye on the
   same corners with the true wrist intrinsics);
-- reprojection RMS, and what each drift probe measured vs the true camera motion since the epoch.
+- reprojection RMS, and what each drift probe measured vs the true camera motion since the epoch;
+- wrist drift probes beside the scene ones: the hand-eye each probe re-estimates (from known arm poses,
+  through forward kinematics) vs the true hand-eye at the probe, its reprojection under the epoch, and
+  its floor (the same estimator on the same corners with the true wrist intrinsics).
 
     MUJOCO_GL=egl python -m benchmarks.calibration_accuracy            # fresh tiny run in a temp dir
     MUJOCO_GL=egl python -m benchmarks.calibration_accuracy --project .   # an existing run
@@ -48,11 +51,34 @@ def _capture(block, purpose: str, camera: str, target: str):
     return next(c for c in block.captures if (c.purpose, c.camera, c.target) == (purpose, camera, target))
 
 
+def _probe_pose(probe, T_epoch: np.ndarray) -> np.ndarray:
+    """The camera pose a probe re-estimated, rebuilt from its recorded deltas against the epoch's pose."""
+    R = cal.rotation(np.deg2rad(probe.rotation_delta_rotvec_deg)) @ T_epoch[:3, :3]
+    return cal.make_transform(R, T_epoch[:3, 3] + np.asarray(probe.camera_centre_delta_mm) * 1e-3)
+
+
+def wrist_probe_accuracy(store: RawStore, probe, T_epoch: np.ndarray, truth: dict, fk) -> dict:
+    """A wrist probe's hand-eye vs the truth at the probe, and the floor: true intrinsics, same corners."""
+    from stages.calibrate import detect_capture, fixture_points_in_frame
+
+    capture = next(c for b in store.session().blocks for c in b.captures if c.capture_id == probe.capture_id)
+    X_true = np.array(truth["captures"][probe.capture_id]["T_gripper_camera"])
+    det = detect_capture(store, capture)
+    floor = cal.estimate_camera_pose(np.vstack(det.corners), np.vstack(fixture_points_in_frame(det, "gripper", fk)),
+                                     np.array(truth["wrist"]["K_capture"]), np.zeros(5), det.image_size)
+    key = f"wrist_{probe.purpose}"
+    out = {f"{key}_measured_mm": probe.translation_delta_mm, f"{key}_measured_deg": probe.rotation_delta_deg,
+           f"{key}_reprojection_px": probe.reprojection_rms_px, f"{key}_passed": probe.passed}
+    out[f"{key}_true_mm"], out[f"{key}_true_deg"] = cal.pose_error(X_true, np.array(truth["wrist"]["T_gripper_camera"]))
+    out[f"{key}_error_mm"], out[f"{key}_error_deg"] = cal.pose_error(_probe_pose(probe, T_epoch), X_true)
+    out[f"{key}_floor_mm"], out[f"{key}_floor_deg"] = cal.pose_error(floor.T_world_camera, X_true)
+    return out
+
+
 def block_accuracy(store: RawStore, registry: CalibrationRegistry, block, truth: dict) -> dict:
     """Every figure of one block; truth is the block's entry of data/capture_truth/session.json."""
     from demogate.sim.kinematics import ForwardKinematics
-    from demogate.sim.scene import quat_to_mat
-    from stages.calibrate import detect_capture, fixture_points_world
+    from stages.calibrate import detect_capture, fixture_points_world, gripper_poses
 
     bid = block.block_id
     out: dict = {"block": bid}
@@ -87,17 +113,17 @@ def block_accuracy(store: RawStore, registry: CalibrationRegistry, block, truth:
     out["hand_eye_sigma_mm"] = he.residual["sigma_translation_mm"]
     det = detect_capture(store, _capture(block, "calibration", "wrist", "fixture_board"))
     fk = ForwardKinematics(store.session().robot)
-    grippers = []
-    for name in det.names:
-        pos, quat = fk.tcp_pose(np.asarray(det.joint_positions(name)), frame="world")
-        grippers.append(cal.make_transform(quat_to_mat(quat), pos))
+    grippers = gripper_poses(det, fk)
     Kw_cap = np.array(truth["wrist"]["K_capture"])
     boards = [cal.board_pose_in_camera(c, det.board_points, Kw_cap, np.zeros(5)) for c in det.corners]
     X_floor = cal.calibrate_hand_eye(grippers, boards, he.settings["method"], bootstrap=0).T_gripper_camera
     out["hand_eye_floor_mm"], out["hand_eye_floor_deg"] = cal.pose_error(X_floor, X_true)
 
-    # Probes: measured pose change vs the true change of the camera since the extrinsics capture.
-    for probe in (p for p in registry.probes if p.block_id == bid):
+    # Probes: measured pose change vs the true change of the camera since the epoch's capture.
+    X_est = np.array(he.parameters["T_gripper_camera"])
+    for probe in (p for p in registry.probes if p.block_id == bid and p.camera == "wrist"):
+        out.update(wrist_probe_accuracy(store, probe, X_est, truth, fk))
+    for probe in (p for p in registry.probes if p.block_id == bid and p.camera == "scene"):
         T_probe = np.array(truth["captures"][probe.capture_id]["T_world_camera"])
         true_mm, true_deg = cal.pose_error(T_probe, T_true)
         out[f"{probe.purpose}_measured_mm"] = probe.translation_delta_mm
@@ -136,7 +162,7 @@ def print_report(rows: list[dict]) -> None:
     def col(key, fmt="{:.3f}"):
         return " ".join(fmt.format(r[key]) if r[key] is not None else "-" for r in rows)
 
-    print(f"{'blocks':<44} " + " ".join(r["block"][:8] for r in rows))
+    print(f"{'blocks':<50} " + " ".join(r["block"][:8] for r in rows))
     lines = [
         ("scene fx error (%)", "scene_fx_error_pct"), ("scene principal point error (stream px)", "scene_pp_error_px"),
         ("scene intrinsics RMS (capture px)", "scene_intrinsics_rms_px"),
@@ -156,9 +182,21 @@ def print_report(rows: list[dict]) -> None:
         ("closing probe: measured turn (deg)", "probe_close_measured_deg"),
         ("  true turn since the epoch (deg)", "probe_close_true_deg"),
         ("closing probe reprojection (capture px)", "probe_close_reprojection_px"),
+        ("wrist closing probe: measured hand-eye move (mm)", "wrist_probe_close_measured_mm"),
+        ("  true move since the epoch (mm)", "wrist_probe_close_true_mm"),
+        ("wrist closing probe: measured turn (deg)", "wrist_probe_close_measured_deg"),
+        ("  true turn since the epoch (deg)", "wrist_probe_close_true_deg"),
+        ("wrist closing probe: hand-eye vs truth (mm)", "wrist_probe_close_error_mm"),
+        ("  noise floor, true K, same corners (mm)", "wrist_probe_close_floor_mm"),
+        ("wrist closing probe: hand-eye vs truth (deg)", "wrist_probe_close_error_deg"),
+        ("  noise floor (deg)", "wrist_probe_close_floor_deg"),
+        ("wrist closing probe reprojection (capture px)", "wrist_probe_close_reprojection_px"),
+        ("wrist opening probe: hand-eye vs truth (mm)", "wrist_probe_open_error_mm"),
+        ("  noise floor (mm)", "wrist_probe_open_floor_mm"),
+        ("wrist opening probe reprojection (capture px)", "wrist_probe_open_reprojection_px"),
     ]
     for label, key in lines:
-        print(f"{label:<44} {col(key, '{:8.3f}')}")
+        print(f"{label:<50} {col(key, '{:8.3f}')}")
 
 
 def main() -> None:

@@ -315,11 +315,11 @@ class ProbeReference:
                                self.limits.max_rotation_deg)
 
 
-def fixture_points_in_frame(det: Detections, ref: ProbeReference, fk) -> list[np.ndarray]:
+def fixture_points_in_frame(det: Detections, frame: str, fk) -> list[np.ndarray]:
     """The fixture's corners in the reference frame, per detected view: the world for a still camera; for
     the wrist camera, the gripper frame of each view (through forward kinematics of its joint positions)."""
     world = fixture_points_world(det.capture)
-    if ref.frame == "world":
+    if frame == "world":
         return [world] * len(det.corners)
     return [(T[:3, :3] @ world.T).T + T[:3, 3] for T in map(cal.invert, gripper_poses(det, fk))]
 
@@ -333,7 +333,7 @@ def run_probe(ctx: BlockContext, det: Detections, ref: ProbeReference,
                   frames_used=len(det.corners), threshold_px=limits.max_reprojection_px,
                   threshold_mm=limits.max_translation_mm, threshold_deg=limits.max_rotation_deg)
     intr = ref.intrinsics
-    points = fixture_points_in_frame(det, ref, fk) if det.corners else []
+    points = fixture_points_in_frame(det, ref.frame, fk) if det.corners else []
     probe_pose = None
     if det.corners:
         # All views see one rigid fixture from one camera pose in the reference frame: one pose problem.

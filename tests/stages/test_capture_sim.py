@@ -24,6 +24,16 @@ def test_session_has_blocks_operators_and_objects(tiny_project):
     assert len({r.operator_id for r in records}) >= 2
     assert len({r.object_instance for r in records}) >= 2
     assert {c.purpose for b in session.blocks for c in b.captures} == {"calibration", "probe_open", "probe_close"}
+    for block in session.blocks:
+        # Every block opens and closes with a drift probe of each camera; the wrist's from known arm poses.
+        probes = {(c.purpose, c.camera): c for c in block.captures if c.purpose != "calibration"}
+        assert set(probes) == {(p, c) for p in ("probe_open", "probe_close") for c in ("scene", "wrist")}
+        hand_eye = next(c for c in block.captures if (c.purpose, c.camera) == ("calibration", "wrist"))
+        for purpose in ("probe_open", "probe_close"):
+            wrist = probes[(purpose, "wrist")]
+            assert wrist.target == "fixture_board" and wrist.fixture is not None
+            assert wrist.robot_joint_positions == hand_eye.robot_joint_positions[:len(wrist.images)]
+            assert wrist.t_host > probes[(purpose, "scene")].t_host
 
 
 def test_every_stream_is_stamped_and_actions_stay_separate(tiny_project):
@@ -61,8 +71,13 @@ def test_ground_truth_is_kept_apart(tiny_project):
     truth = json.loads(truths[0].read_text())
     assert {"clocks", "outcome", "cameras"} <= set(truth)
     session = json.loads((tiny_project / "data/capture_truth/session.json").read_text())
-    camera = next(iter(session["cameras_by_block"].values()))["scene"]
+    block = next(iter(session["cameras_by_block"].values()))
+    camera = block["scene"]
     assert np.array(camera["K"]).shape == (3, 3) and np.array(camera["T_world_camera"]).shape == (4, 4)
+    # The wrist bracket's true hand-eye: per block, and at every wrist probe.
+    assert np.array(block["wrist"]["T_gripper_camera"]).shape == (4, 4) and block["wrist_mount"]["offset_mm"]
+    wrist_probes = [c for k, c in block["captures"].items() if k.endswith("_wrist") and "probe" in k]
+    assert len(wrist_probes) == 2 and all(np.array(c["T_gripper_camera"]).shape == (4, 4) for c in wrist_probes)
     poses = truth["poses"]
     assert len(poses["t"]) == len(poses["peg_pos_world"]) > 10 and np.all(np.diff(poses["t"]) > 0)
 
