@@ -95,7 +95,8 @@ class DriftProbe(StrictModel):
     threshold_mm: float
     threshold_deg: float
     camera_centre_delta_mm: list[float] | None = Field(description="in `frame`")
-    rotation_delta_rotvec_deg: list[float] | None = Field(description="rotation vector of R_probe R_epoch^T, in `frame`")
+    rotation_delta_rotvec_deg: list[float] | None = Field(
+        description="rotation vector of R_probe R_epoch^T, in `frame`")
     passed: bool
     failures: list[ProbeFailure] = Field(default_factory=list)
 

@@ -515,7 +515,8 @@ def calibrate_session(store_root: Path, cfg: CalibrateConfig) -> CalibrationRegi
     drift = [t for r in results for t in r.trends]
     # An episode quarantined by both cameras' trends is listed once, in session order.
     quarantined = list(dict.fromkeys(u for t in drift for u in t.quarantined_episodes))
-    return CalibrationRegistry(epochs=[e for r in results for e in r.epochs], probes=[p for r in results for p in r.probes],
+    return CalibrationRegistry(epochs=[e for r in results for e in r.epochs],
+                               probes=[p for r in results for p in r.probes],
                                links=[link for r in results for link in r.links], quarantined_episodes=quarantined,
                                drift=drift, uncalibrated_blocks=uncalibrated,
                                unlinked_episodes=[u for r in results for u in r.unlinked_episodes],

@@ -487,7 +487,8 @@ class SceneCameraMount(CameraMount):
         from demogate.sim.scene import SCENES, look_at_quat, quat_to_mat
 
         scene = SCENES[scene_id]
-        R_design = quat_to_mat(look_at_quat(scene.scene_camera_eye, scene.scene_camera_target)) @ np.diag([1., -1., -1.])
+        R_design = (quat_to_mat(look_at_quat(scene.scene_camera_eye, scene.scene_camera_target))
+                    @ np.diag([1., -1., -1.]))
         super().__init__(params.capture.calibration.mount, [params.capture.seed, block, 5],
                          make_transform(R_design, scene.scene_camera_eye), block, t_mount)
 
@@ -693,7 +694,8 @@ def capture_session(params: CaptureParams, out_dir: Path, truth_dir: Path) -> di
         blocks.append(CollectionBlock(block_id=block_id, episode_uuids=[i["uuid"] for i in items], captures=records))
         camera_truth["captures"] = {f"{block_id}_{name}": v for name, v in camera_truth["captures"].items()}
         in_block = {i["uuid"] for i in items}
-        camera_truth["episodes"] = {t["episode_uuid"]: t["scene_camera"] for t in truths if t["episode_uuid"] in in_block}
+        camera_truth["episodes"] = {t["episode_uuid"]: t["scene_camera"] for t in truths
+                                    if t["episode_uuid"] in in_block}
         camera_truth["wrist_episodes"] = {t["episode_uuid"]: t["wrist_camera"] for t in truths
                                           if t["episode_uuid"] in in_block}
         cameras_by_block[block_id] = camera_truth

@@ -423,7 +423,8 @@ def build_spec(robot: RobotSpec, scene: SceneSpec, peg: PegSpec) -> mujoco.MjSpe
     base_frame.attach_body(rspec.body("base"), ROBOT_PREFIX, "")
 
     groot = spec.body(GRIPPER_PREFIX + robot.gripper_root)
-    groot.add_site(name="tcp", pos=list(tcp_in_gripper_root(robot)[:3, 3]), size=[0.004] * 3, rgba=[1, 0, 1, 0.6], group=3)
+    groot.add_site(name="tcp", pos=list(tcp_in_gripper_root(robot)[:3, 3]), size=[0.004] * 3, rgba=[1, 0, 1, 0.6],
+                   group=3)
     groot.add_site(name="ft_site", pos=[0, 0, 0], size=[0.004] * 3, group=3)
     wrist_pos, wrist_quat = (wrist_camera_design(robot) if scene.wrist_camera_mount is None
                              else (scene.wrist_camera_mount[:3], scene.wrist_camera_mount[3:]))

@@ -45,7 +45,8 @@ def _one_block_project(base, mount_key: str):
     """A one-block, 4-episode session whose `mount_key` camera mount has a loose clamp."""
     project = copy_project(base / "project")
     compose_params(project, ["experiment=tiny", "capture.roster=[op_alice]", "capture.object_instances=[peg_square_20]",
-                             "capture.episodes_per_cell=4", f"capture.calibration.{mount_key}.loose_blocks={LOOSE_OVERRIDE}"])
+                             "capture.episodes_per_cell=4",
+                             f"capture.calibration.{mount_key}.loose_blocks={LOOSE_OVERRIDE}"])
     for stage in ("capture_sim", "ingest", "calibrate"):
         run_stage(project, stage)
     return project
@@ -156,7 +157,8 @@ def test_a_clean_session_quarantines_nothing(tiny_project):
     registry = _registry(tiny_project)
     blocks = {e.block_id for e in registry.epochs}
     # Both cameras are probed at the opening and the closing of every block.
-    assert sorted((d.block_id, d.camera) for d in registry.drift) == sorted((b, c) for b in blocks for c in ("scene", "wrist"))
+    probed = sorted((d.block_id, d.camera) for d in registry.drift)
+    assert probed == sorted((b, c) for b in blocks for c in ("scene", "wrist"))
     assert len(registry.probes) == 2 * len(registry.drift) and all(p.passed for p in registry.probes)
     assert all(p.reprojection_rms_px < 0.3 and p.translation_delta_mm < 0.3 for p in registry.probes)
     assert not registry.quarantined_episodes and all(d.t_threshold_crossing is None for d in registry.drift)
@@ -380,3 +382,22 @@ def test_an_imported_source_without_camera_info_links_nothing_and_says_so(tmp_pa
     assert registry.epochs == [] and all(link.epochs == {} for link in registry.links)
     assert sorted(registry.unlinked_episodes) == sorted(uuids) and len(registry.links) == len(uuids)
     assert "2 of 2 episodes carry no camera_info" in {n.item: n.reason for n in registry.not_applicable}["camera_info"]
+
+
+def test_a_block_without_its_wrist_closing_probe_is_refused_and_nothing_is_overwritten(project_copy):
+    from tests.helpers import snapshot
+
+    manifest = json.loads((project_copy / "data/raw_store/manifest.json").read_text())
+    digest = manifest["session_sha256"]
+    session_file = project_copy / "data/raw_store/objects" / digest[:2] / digest
+    session = json.loads(session_file.read_text())
+    block = session["blocks"][0]
+    block["captures"] = [c for c in block["captures"] if (c["purpose"], c["camera"]) != ("probe_close", "wrist")]
+    session_file.chmod(0o644)
+    session_file.write_text(json.dumps(session))
+    before = snapshot([project_copy / "data/calibration"])
+    proc = run_stage(project_copy, "calibrate", check=False)
+    assert proc.returncode == 2, proc.stderr
+    assert "manifest.json" in proc.stderr and "captures" in proc.stderr
+    assert f"block {block['block_id']} has 0 probe_close captures of camera wrist" in proc.stderr
+    assert snapshot([project_copy / "data/calibration"]) == before
