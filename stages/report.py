@@ -96,15 +96,17 @@ def build_sections(title: str) -> list[tuple[str, list[list[str]] | str]]:
         sections.append(stream_health_section(manifest))
     sections.append(("Calibration epochs", [["epoch", "algorithm", "residual", "views", "first", "last"]] +
                      [[e.epoch_id, f"{e.algorithm} ({e.algorithm_version})",
-                       f"{e.residual['rms_px']:.3f} px" if e.residual.get("rms_px") is not None else "unknown",
+                       f"{e.residual['rms_px']:.3f} px" if (e.residual or {}).get("rms_px") is not None else "unknown",
                        str(e.validation_poses), str(e.first_episode)[:8], str(e.last_episode)[:8]]
                       for e in registry.epochs]))
     def measured(value, fmt):
         return "board not found" if value is None else format(value, fmt)
 
-    sections.append(("Drift probes (fixture board against the block's extrinsics epoch)",
-                     [["capture", "purpose", "RMS (px)", "camera moved (mm)", "rotated (deg)", "thresholds", "passed"]] +
-                     [[p.capture_id, p.purpose, measured(p.reprojection_rms_px, ".3f"),
+    sections.append(("Drift probes (fixture board: scene camera against its extrinsics epoch, wrist camera against "
+                     "its hand-eye epoch)",
+                     [["capture", "camera", "purpose", "RMS (px)", "camera moved (mm)", "rotated (deg)", "thresholds",
+                       "passed"]] +
+                     [[p.capture_id, p.camera, p.purpose, measured(p.reprojection_rms_px, ".3f"),
                        measured(p.translation_delta_mm, ".3f"), measured(p.rotation_delta_deg, ".4f"),
                        f"{p.threshold_px} px / {p.threshold_mm} mm / {p.threshold_deg} deg", str(p.passed)]
                       for p in registry.probes]))
