@@ -78,8 +78,8 @@ def _unknown_clock(record: ImportedEpisodeRecord, spec: StreamSpec, reference: b
                f"values the source already put on one clock")
 
 
-def _unknown_term(n: int, why: str) -> tuple[np.ndarray, UncertaintyTerm]:
-    return np.full(n, np.nan), UncertaintyTerm(median_s=None, max_s=None, kind="unknown", source=why)
+def _unknown_term(why: str) -> UncertaintyTerm:
+    return UncertaintyTerm(median_s=None, max_s=None, kind="unknown", source=why)
 
 
 def _stamps(record: ImportedEpisodeRecord, spec: StreamSpec, file: Path) -> tuple[object, np.ndarray]:
@@ -115,26 +115,28 @@ def align_imported(record: ImportedEpisodeRecord, files: dict[str, Path], prefer
     columns: dict[str, np.ndarray] = {
         "t": t, "t_host": t + record.t_start, f"{master_name}.seq": master_rows,
         f"{master_name}.frame_index": column_array(m_table, "frame_index", master_file)[keep]}
+    master_clock = record.clock(present[master_name].clock_domain)
     exposure_known = "exposure_s" in m_table.column_names
-    u_exposure_master = (0.5 * column_array(m_table, "exposure_s", master_file)[keep] if exposure_known
-                         else np.full(n, np.nan))
     exposure_why = ("half the master frame's exposure (exposure_s)" if exposure_known
                     else "exposure times were not recorded by the source")
-    clock_why = "the source states no clock uncertainty" if record.clock(
-        present[master_name].clock_domain).offset_uncertainty_s is None else ""
+    clock_why = ("the source states no uncertainty of its clock" if master_clock.offset_uncertainty_s is None
+                 else f"the source clock ({master_clock.source})")
     transport_why = "no arrival times recorded: transport delay is unknown"
+    if exposure_known:
+        half = 0.5 * column_array(m_table, "exposure_s", master_file)[keep]
+        master_exposure = UncertaintyTerm(median_s=float(np.median(half)), max_s=float(half.max()), kind="measured",
+                                          source=exposure_why)
+    else:
+        master_exposure = _unknown_term(exposure_why)
+    master_clock_term = (_unknown_term(clock_why) if master_clock.offset_uncertainty_s is None else UncertaintyTerm(
+        median_s=master_clock.offset_uncertainty_s, max_s=master_clock.offset_uncertainty_s, kind="bound",
+        source=clock_why))
     alignments = [StreamAlignment(
-        stream=master_name, method="master", max_age_s=0.0, stale_age_s=0.0,
-        offset_s=record.clock(present[master_name].clock_domain).offset_s,
-        offset_uncertainty_s=record.clock(present[master_name].clock_domain).offset_uncertainty_s,
-        mask_counts={}, age_p50_s=0.0, age_max_s=0.0, clock=_unknown_clock(record, present[master_name], True),
-        uncertainty={"clock": _unknown_term(n, clock_why)[1] if clock_why else
-                     UncertaintyTerm(median_s=0.0, max_s=0.0, kind="bound", source="the source clock"),
-                     "exposure": UncertaintyTerm(median_s=None, max_s=None, kind="unknown", source=exposure_why)
-                     if not exposure_known else UncertaintyTerm(
-                         median_s=float(np.median(u_exposure_master)), max_s=float(u_exposure_master.max()),
-                         kind="measured", source=exposure_why),
-                     "transport": UncertaintyTerm(median_s=None, max_s=None, kind="unknown", source=transport_why)},
+        stream=master_name, method="master", max_age_s=0.0, stale_age_s=0.0, offset_s=master_clock.offset_s,
+        offset_uncertainty_s=master_clock.offset_uncertainty_s, mask_counts={}, age_p50_s=0.0, age_max_s=0.0,
+        clock=_unknown_clock(record, present[master_name], True),
+        uncertainty={"clock": master_clock_term, "exposure": master_exposure,
+                     "transport": _unknown_term(transport_why)},
         health=timestamp_health(tables[master_name][1], present[master_name].nominal_rate_hz))]
     for name, spec in present.items():
         if name == master_name:
@@ -167,19 +169,27 @@ def align_imported(record: ImportedEpisodeRecord, files: dict[str, Path], prefer
             columns[f"{name}.mask.{kind}"] = masks[kind]
         columns[f"{name}.seq"] = np.where(result.pad, -1, np.maximum(result.index, 0))
         columns[f"{name}.age"] = result.age
-        for term in ("u_clock", "u_exposure", "u_transport", "u"):
-            columns[f"{name}.{term}"] = np.full(n, np.nan)
-        finite = age[np.isfinite(age)]
         clock = _unknown_clock(record, spec, False)
+        # A clock bound exists only where the source stated one for both domains; exposure and
+        # transport were never recorded. NaN propagates into u: unknown, never zero.
+        bound = (np.nan if clock.uncertainty_s is None or master_clock.offset_uncertainty_s is None
+                 else clock.uncertainty_s + master_clock.offset_uncertainty_s)
+        u_clock = np.where(result.pad, np.nan, bound)
+        columns[f"{name}.u_clock"] = u_clock
+        columns[f"{name}.u_exposure"] = np.full(n, np.nan)
+        columns[f"{name}.u_transport"] = np.full(n, np.nan)
+        columns[f"{name}.u"] = u_clock + np.nan
+        finite = age[np.isfinite(age)]
         alignments.append(StreamAlignment(
             stream=name, method=method, max_age_s=max_age_periods * period, stale_age_s=stale_age_periods * period,
             offset_s=clock.probe_offset_s, offset_uncertainty_s=clock.uncertainty_s,
             mask_counts={k: int(v.sum()) for k, v in masks.items()},
             age_p50_s=float(np.median(finite)) if finite.size else 0.0,
             age_max_s=float(finite.max()) if finite.size else 0.0, clock=clock,
-            uncertainty={"clock": _unknown_term(n, clock_why or "the source clock")[1],
-                         "exposure": _unknown_term(n, exposure_why)[1],
-                         "transport": _unknown_term(n, transport_why)[1]},
+            uncertainty={"clock": _unknown_term(clock_why) if np.isnan(bound) else UncertaintyTerm(
+                             median_s=bound, max_s=bound, kind="bound", source="the source's stated clock bounds"),
+                         "exposure": _unknown_term(f"{name} has no exposure; " + exposure_why),
+                         "transport": _unknown_term(transport_why)},
             health=timestamp_health(t_src, spec.nominal_rate_hz)))
     missing_streams = [s.name for s in record.streams if s.name not in files]
     episode = AlignedEpisode(

@@ -96,6 +96,8 @@ def test_gates_run_what_applies_and_list_what_does_not(imported):
         # The promotion rules: an unknown action boundary, authority or unit is never a pass.
         assert {"action_boundary_unknown", "authority_unknown", "units_or_frames_unclear"} <= gate_a
         assert "safety_events_unknown" in _reasons(_gate(project, "c"), uuid)
+        # Each episode carries the source's camera_info: it is linked to that intrinsics epoch.
+        assert "no_calibration_epoch" not in gate_a
         # Pose and gripper were stored at the camera's frame times: their gaps are the camera's, not new ones.
         assert "sequence_gap" not in _reasons(_gate(project, "b"), uuid)
 
@@ -116,7 +118,7 @@ def test_stages_after_an_empty_admission_say_why_and_nothing_is_faked(imported):
     project, _, before = imported
     for out, stage in (("data/splits", "split"), ("data/release", "convert"), ("models/act", "train")):
         record = json.loads((project / out / "NOT_APPLICABLE.json").read_text())
-        assert record["stage"] == stage and "no episode is admitted (3 reject)" in record["reason"]
+        assert record["stage"] == stage and "no episode is admitted (3 quarantine)" in record["reason"]
         assert [p.name for p in (project / out).iterdir()] == ["NOT_APPLICABLE.json"]  # no empty release
     assert json.loads((project / "metrics/evaluate.json").read_text())["stage"] == "evaluate"
     assert (project / "plots/train_loss.csv").read_text() == "step,loss\n"
