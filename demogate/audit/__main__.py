@@ -1,0 +1,5 @@
+import sys
+
+from demogate.audit.cli import main
+
+sys.exit(main())

@@ -1,0 +1,776 @@
+"""The audit checks: pure functions of an ``AuditDataset`` (and the robot model's limits) to findings.
+
+A check that needs something the dataset does not hold raises ``CheckNotApplicable`` with the reason; the
+runner lists it as skipped. Thresholds are module constants so a report can quote them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from demogate.audit.dataset import (
+    BOOKKEEPING,
+    CAMERA_DTYPES,
+    DTYPE_KINDS,
+    INFO,
+    STATS,
+    TASKS,
+    AuditDataset,
+    Episode,
+    feature_width,
+)
+from demogate.audit.findings import CheckNotApplicable, Finding, Severity
+
+STATE = "observation.state"
+ACTION = "action"
+
+# A timestamp step is a gap when it spans more than this many periods; below it, it is jitter.
+GAP_PERIODS = 1.5
+# Mean step off the 1/fps grid, as a fraction of the period, above which timing is reported as irregular.
+JITTER_FRACTION = 0.1
+# Median step vs 1/fps: a relative mismatch above this means the declared fps is wrong.
+PERIOD_TOLERANCE = 0.02
+# Neighbouring steps that set the local speed a gap step is compared with.
+LOCAL_STEPS = 4
+# An episode's longest run of identical rows, as a fraction of its frames, above which it is frozen.
+FROZEN_FRACTION = 0.5
+MIN_FRAMES_FOR_MOTION = 8
+# A step is a spike when it exceeds both the median step times this and the median + this many robust sigmas.
+SPIKE_FACTOR = 8.0
+SPIKE_SIGMAS = 10.0
+# Action-vs-state response: a correlation below -this is a sign flip; a channel following another
+# state dimension better than its own by this margin is a permutation.
+SIGN_FLIP_CORRELATION = 0.5
+PERMUTATION_MARGIN = 0.3
+MAX_RESPONSE_LAG = 5
+# Slack around the robot model's joint limits (rad), so a joint resting on its stop is not a finding.
+JOINT_LIMIT_MARGIN = 0.05
+# stats.json vs recomputed statistics: allowed difference as a fraction of the feature's range.
+STATS_TOLERANCE = 1e-3
+
+
+@dataclass(frozen=True)
+class RobotLimits:
+    """The robot model's joint position limits (rad), base to tip, as the simulator's MJCF declares them."""
+
+    name: str
+    joint_names: tuple[str, ...]
+    lower: np.ndarray
+    upper: np.ndarray
+    max_velocity: np.ndarray  # rad/s
+
+
+@dataclass(frozen=True)
+class AuditContext:
+    robot: RobotLimits | None = None
+
+
+CheckFn = Callable[[AuditDataset, AuditContext], list[Finding]]
+
+
+def _need_info(ds: AuditDataset) -> None:
+    if ds.info is None:
+        raise CheckNotApplicable(f"{INFO} could not be read")
+
+
+def _need_episodes(ds: AuditDataset) -> None:
+    _need_info(ds)
+    if not ds.episodes:
+        raise CheckNotApplicable("no episode rows could be read from data/")
+
+
+def _feature_episodes(ds: AuditDataset, key: str) -> list[Episode]:
+    return [ep for _, ep in sorted(ds.episodes.items()) if key in ep.features]
+
+
+# ------------------------------------------------------------------------------------------------ structure
+
+
+def check_schema(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
+    """Data files vs info.json features: missing or undeclared columns, dtype and width."""
+    _need_info(ds)
+    if not ds.data_schemas:
+        raise CheckNotApplicable("no data file could be read")
+    findings = []
+    declared = {k: f for k, f in ds.features.items() if isinstance(f, dict) and f.get("dtype") != "video"}
+    for file, schema in ds.data_schemas.items():
+        names = set(schema.names)
+        for key, feature in declared.items():
+            if key not in names:
+                findings.append(Finding("schema.column_missing", Severity.ERROR,
+                                        "feature declared in meta/info.json has no column", file=file, feature=key))
+                continue
+            arrow_type = schema.field(key).type
+            value_type, width = arrow_type, 1
+            if hasattr(arrow_type, "value_type"):
+                value_type = arrow_type.value_type
+                width = getattr(arrow_type, "list_size", None)
+            dtype = str(feature.get("dtype"))
+            kind = np.dtype(value_type.to_pandas_dtype()).kind if hasattr(value_type, "to_pandas_dtype") else "O"
+            if dtype in DTYPE_KINDS and kind not in DTYPE_KINDS[dtype]:
+                findings.append(Finding("schema.dtype", Severity.ERROR, f"column holds {value_type}, info.json "
+                                        f"says {dtype}", file=file, feature=key,
+                                        evidence={"stored": str(value_type), "declared": dtype}))
+            expected = feature_width(feature)
+            if width is not None and dtype not in CAMERA_DTYPES and width != expected:
+                findings.append(Finding("schema.shape", Severity.ERROR, f"width {width}, info.json shape "
+                                        f"{feature.get('shape')} says {expected}", file=file, feature=key,
+                                        evidence={"stored": width, "declared": expected}))
+        for extra in sorted(names - set(ds.features)):
+            findings.append(Finding("schema.undeclared_column", Severity.WARNING,
+                                    "column not declared in meta/info.json features", file=file, feature=extra))
+    return findings
+
+
+def check_episode_ledger(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
+    """meta/episodes and info.json totals vs the rows actually in data/."""
+    _need_episodes(ds)
+    if not ds.episode_meta:
+        raise CheckNotApplicable("meta/episodes could not be read")
+    findings = []
+    info = ds.info or {}
+    for ep, meta in sorted(ds.episode_meta.items()):
+        rows = ds.episodes.get(ep)
+        if rows is None:
+            findings.append(Finding("episodes.ledger", Severity.ERROR, "episode listed in meta/episodes has no "
+                                    "rows in data/", file=meta["_file"], episode=ep, feature="episode_index"))
+            continue
+        if meta.get("length") is not None and int(meta["length"]) != rows.length:
+            findings.append(Finding("episodes.ledger", Severity.ERROR, f"{rows.length} rows in {rows.data_file}, "
+                                    f"meta/episodes says length {meta['length']}", file=meta["_file"], episode=ep,
+                                    feature="length", evidence={"rows": rows.length, "length": int(meta["length"])}))
+        lo, hi = meta.get("dataset_from_index"), meta.get("dataset_to_index")
+        if rows.global_index is not None and lo is not None and hi is not None and rows.length and (
+                int(rows.global_index.min()) != int(lo) or int(rows.global_index.max()) + 1 != int(hi)):
+            findings.append(Finding("episodes.ledger", Severity.ERROR, f"index spans {int(rows.global_index.min())}"
+                                    f"..{int(rows.global_index.max()) + 1}, meta/episodes says {lo}..{hi}",
+                                    file=meta["_file"], episode=ep, feature="dataset_from_index"))
+        if rows.length == 0:
+            findings.append(Finding("episodes.empty", Severity.ERROR, "episode has no frames", file=meta["_file"],
+                                    episode=ep))
+    for ep in sorted(set(ds.episodes) - set(ds.episode_meta)):
+        findings.append(Finding("episodes.ledger", Severity.ERROR, "rows of an episode absent from meta/episodes",
+                                file=ds.episodes[ep].data_file, episode=ep, feature="episode_index"))
+    total_rows = sum(e.length for e in ds.episodes.values())
+    for key, actual in (("total_episodes", len(ds.episode_meta)), ("total_frames", total_rows)):
+        declared = info.get(key)
+        if isinstance(declared, int) and declared != actual:
+            findings.append(Finding("episodes.ledger", Severity.ERROR, f"info.json says {declared}, the dataset "
+                                    f"holds {actual}", file=INFO, feature=key,
+                                    evidence={"declared": declared, "actual": actual}))
+    template = info.get("data_path")
+    if template:
+        referenced = set()
+        for meta in ds.episode_meta.values():
+            try:
+                referenced.add(template.format(chunk_index=int(meta["data/chunk_index"]),
+                                               file_index=int(meta["data/file_index"])))
+            except (KeyError, TypeError, ValueError):
+                pass
+        for file in sorted(set(ds.data_files) - referenced):
+            findings.append(Finding("structure.orphan_data_file", Severity.WARNING, "data file referenced by no "
+                                    "episode in meta/episodes", file=file))
+        for file in sorted(referenced - set(ds.data_files)):
+            findings.append(Finding("structure.data_missing", Severity.ERROR, "data file referenced by "
+                                    "meta/episodes does not exist", file=file))
+    return findings
+
+
+def check_index_contiguity(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
+    """frame_index is 0..n-1 in every episode; the global index runs on without gaps or repeats."""
+    _need_episodes(ds)
+    findings = []
+    for ep, rows in sorted(ds.episodes.items()):
+        if rows.frame_index is None:
+            findings.append(Finding("index.frame_index", Severity.ERROR, "no frame_index column",
+                                    file=rows.data_file, episode=ep, feature="frame_index"))
+        else:
+            bad = np.flatnonzero(rows.frame_index != np.arange(len(rows.frame_index)))
+            if len(bad):
+                findings.append(Finding("index.frame_index", Severity.ERROR, f"frame_index is not 0..{rows.length - 1}"
+                                        f" (first break at row {bad[0]}: {int(rows.frame_index[bad[0]])})",
+                                        file=rows.data_file, episode=ep, feature="frame_index",
+                                        evidence={"rows_off": len(bad), "first_row": int(bad[0])}))
+        if rows.global_index is not None and len(rows.global_index) > 1:
+            steps = np.diff(rows.global_index)
+            bad = np.flatnonzero(steps != 1)
+            if len(bad):
+                findings.append(Finding("index.global_index", Severity.ERROR, f"index steps by "
+                                        f"{int(steps[bad[0]])} at row {bad[0] + 1}", file=rows.data_file, episode=ep,
+                                        feature="index", evidence={"breaks": len(bad)}))
+    return findings
+
+
+# ------------------------------------------------------------------------------------------------ time
+
+
+def _motion_feature(ds: AuditDataset) -> str | None:
+    """The feature whose steps tell how far the robot moved between rows: the state, else the action."""
+    numeric = ds.numeric_features()
+    return next((k for k in (STATE, ACTION) if k in numeric), None)
+
+
+def _step_norms(values: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(np.diff(values, axis=0), axis=1)
+
+
+def _local_step(norms: np.ndarray, i: int, exclude: set[int]) -> float:
+    """Median step magnitude around step ``i``, leaving out other gaps: the robot's speed there."""
+    lo, hi = max(0, i - LOCAL_STEPS), min(len(norms), i + LOCAL_STEPS + 1)
+    near = [norms[j] for j in range(lo, hi) if j != i and j not in exclude]
+    return float(np.median(near)) if near else float("nan")
+
+
+def check_timestamps(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
+    """Monotonic timestamps, period vs fps, and each gap told apart: a drop or a clock jump.
+
+    A drop loses frames, so the robot moved k periods' worth across a k-period gap; a clock jump only
+    moves the timestamps, so the motion across it is one period's worth.
+    """
+    _need_episodes(ds)
+    fps = ds.fps
+    if fps is None:
+        raise CheckNotApplicable("info.json fps is missing or invalid")
+    period = 1.0 / fps
+    motion_key = _motion_feature(ds)
+    findings = []
+    for ep, rows in sorted(ds.episodes.items()):
+        t = rows.timestamp
+        if t is None:
+            findings.append(Finding("time.missing", Severity.ERROR, "no timestamp column", file=rows.data_file,
+                                    episode=ep, feature="timestamp"))
+            continue
+        if len(t) < 2:
+            continue
+        dt = np.diff(t)
+        where = dict(file=rows.data_file, episode=ep, feature="timestamp")
+        if abs(t[0]) > 0.5 * period:
+            findings.append(Finding("time.start_offset", Severity.WARNING, f"first timestamp {t[0]:.4f} s, LeRobot "
+                                    "episodes start at 0", evidence={"t0_s": float(t[0])}, **where))
+        backwards = np.flatnonzero(dt <= 0)
+        if len(backwards):
+            findings.append(Finding("time.non_monotonic", Severity.ERROR, f"{len(backwards)} timestamp step(s) not "
+                                    f"increasing (first at frame {backwards[0] + 1}: {dt[backwards[0]]:+.4f} s)",
+                                    evidence={"frames": (backwards + 1).tolist()[:20]}, **where))
+        regular = dt[(dt > 0) & (dt < GAP_PERIODS * period)]
+        if len(regular) >= 3:
+            median = float(np.median(regular))
+            if abs(median - period) > PERIOD_TOLERANCE * period:
+                findings.append(Finding("time.period", Severity.ERROR, f"median step {median * 1e3:.2f} ms, "
+                                        f"info.json fps {fps:g} means {period * 1e3:.2f} ms",
+                                        evidence={"median_step_s": median, "period_s": period}, **where))
+            jitter = float(np.mean(np.abs(regular - period)))
+            if jitter > JITTER_FRACTION * period:
+                findings.append(Finding("time.jitter", Severity.WARNING, f"steps off the 1/fps grid by "
+                                        f"{jitter * 1e3:.2f} ms on average", evidence={"mean_jitter_s": jitter},
+                                        **where))
+        gaps = np.flatnonzero(dt >= GAP_PERIODS * period)
+        if not len(gaps):
+            continue
+        motion = rows.features.get(motion_key) if motion_key else None
+        norms = _step_norms(motion) if motion is not None and np.all(np.isfinite(motion)) else None
+        drops, jumps, unclassified = [], [], []
+        for i in gaps.tolist():
+            periods = float(dt[i] / period)
+            if norms is None:
+                unclassified.append({"frame": i + 1, "gap_periods": round(periods, 2)})
+                continue
+            local = _local_step(norms, i, set(gaps.tolist()))
+            ratio = float(norms[i] / local) if local > 0 else float("nan")
+            entry = {"frame": i + 1, "gap_periods": round(periods, 2), "motion_periods": round(ratio, 2)}
+            if not np.isfinite(ratio):
+                unclassified.append(entry)
+            # Halfway (geometrically) between one period's motion and the gap's: nearer the gap is a drop.
+            elif ratio >= np.sqrt(periods):
+                drops.append(entry)
+            else:
+                jumps.append(entry)
+        if drops:
+            lost = int(sum(round(d["gap_periods"]) - 1 for d in drops))
+            findings.append(Finding("time.dropped_frames", Severity.ERROR, f"{len(drops)} gap(s), ~{lost} frame(s) "
+                                    f"lost: the motion across each gap matches its length (first at frame "
+                                    f"{drops[0]['frame']})", evidence={"gaps": drops, "motion_feature": motion_key},
+                                    **where))
+        if jumps:
+            findings.append(Finding("time.clock_jump", Severity.ERROR, f"{len(jumps)} timestamp jump(s) with only "
+                                    f"one period's motion: the clock moved, no frame was lost (first at frame "
+                                    f"{jumps[0]['frame']})", evidence={"jumps": jumps, "motion_feature": motion_key},
+                                    **where))
+        if unclassified:
+            findings.append(Finding("time.gap", Severity.ERROR, f"{len(unclassified)} timestamp gap(s); no motion "
+                                    "feature to tell a drop from a clock jump", evidence={"gaps": unclassified},
+                                    **where))
+    return findings
+
+
+# ------------------------------------------------------------------------------------------------ values
+
+
+def check_finite(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
+    """NaN or Inf in any numeric feature."""
+    _need_episodes(ds)
+    findings = []
+    for ep, rows in sorted(ds.episodes.items()):
+        for key, values in rows.features.items():
+            bad = ~np.isfinite(values)
+            if bad.any():
+                frames = np.flatnonzero(bad.any(axis=1))
+                findings.append(Finding("values.non_finite", Severity.ERROR, f"{int(np.isnan(values).sum())} NaN, "
+                                        f"{int(np.isinf(values).sum())} Inf in {len(frames)} frame(s) (first frame "
+                                        f"{frames[0]})", file=rows.data_file, episode=ep, feature=key,
+                                        evidence={"frames": frames.tolist()[:20],
+                                                  "dims": np.flatnonzero(bad.any(axis=0)).tolist()}))
+    return findings
+
+
+def _longest_constant_run(values: np.ndarray) -> int:
+    same = np.all(values[1:] == values[:-1], axis=1)
+    best = run = 0
+    for s in same:
+        run = run + 1 if s else 0
+        best = max(best, run)
+    return best + 1 if len(values) else 0
+
+
+def check_frozen(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
+    """A feature repeating the same row for most of an episode (a stalled publisher), and dead dimensions."""
+    _need_episodes(ds)
+    findings = []
+    for ep, rows in sorted(ds.episodes.items()):
+        for key, values in rows.features.items():
+            if len(values) < MIN_FRAMES_FOR_MOTION:
+                continue
+            run = _longest_constant_run(values)
+            if run >= FROZEN_FRACTION * len(values):
+                findings.append(Finding("values.frozen", Severity.WARNING, f"the same value for {run} of "
+                                        f"{len(values)} frames", file=rows.data_file, episode=ep, feature=key,
+                                        evidence={"longest_run": run, "frames": len(values)}))
+    for key in ds.numeric_features():
+        episodes = _feature_episodes(ds, key)
+        if len(episodes) < 2:
+            continue
+        values = np.concatenate([e.features[key] for e in episodes])
+        with np.errstate(invalid="ignore"):
+            dead = np.flatnonzero(np.nanmax(values, axis=0) == np.nanmin(values, axis=0))
+        if len(dead):
+            findings.append(Finding("values.dead_dimension", Severity.WARNING, f"dimension(s) {dead.tolist()} hold "
+                                    "one constant value in every episode", feature=key,
+                                    evidence={"dims": dead.tolist()}))
+    return findings
+
+
+def check_spikes(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
+    """Teleports and velocity spikes: a step far beyond the episode's typical speed (gaps excluded)."""
+    _need_episodes(ds)
+    fps = ds.fps
+    findings = []
+    for key in (k for k in (STATE, ACTION) if k in ds.numeric_features()):
+        for rows in _feature_episodes(ds, key):
+            values = rows.features[key]
+            if len(values) < MIN_FRAMES_FOR_MOTION or not np.all(np.isfinite(values)):
+                continue
+            norms = _step_norms(values)
+            if rows.timestamp is not None and fps and len(rows.timestamp) == len(values):
+                # Speed per period, so a genuine drop's long step is not called a spike.
+                periods = np.clip(np.diff(rows.timestamp) * fps, 1.0, None)
+                norms = norms / periods
+            median = float(np.median(norms))
+            sigma = 1.4826 * float(np.median(np.abs(norms - median)))
+            limit = max(SPIKE_FACTOR * median, median + SPIKE_SIGMAS * sigma)
+            if limit <= 0:
+                continue
+            spikes = np.flatnonzero(norms > limit)
+            if len(spikes):
+                findings.append(Finding("motion.spike", Severity.ERROR, f"{len(spikes)} step(s) beyond "
+                                        f"{limit:.4g} per frame (median step {median:.4g}); first into frame "
+                                        f"{spikes[0] + 1}", file=rows.data_file, episode=rows.index, feature=key,
+                                        evidence={"frames": (spikes + 1).tolist()[:20],
+                                                  "max_step": float(norms[spikes].max()), "median_step": median}))
+    return findings
+
+
+def _best_lag_correlation(action: np.ndarray, state: np.ndarray) -> np.ndarray:
+    """corr(d action_i, d state_k) at the lag (action leading) that best lines each channel up with itself."""
+    da, dstate = np.diff(action, axis=0), np.diff(state, axis=0)
+    best, best_score = None, -np.inf
+    for lag in range(0, min(MAX_RESPONSE_LAG, len(da) - MIN_FRAMES_FOR_MOTION) + 1):
+        a = da[: len(da) - lag]
+        s = dstate[lag:]
+        a = (a - a.mean(0)) / (a.std(0) + 1e-12)
+        s = (s - s.mean(0)) / (s.std(0) + 1e-12)
+        corr = a.T @ s / len(a)
+        score = float(np.sum(np.abs(np.diag(corr))))
+        if score > best_score:
+            best, best_score = corr, score
+    return best
+
+
+def check_action_state(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
+    """Each action channel should drive its own state dimension the same way round.
+
+    Sign flip: the state moves against the action. Permutation: an action channel follows another
+    state dimension much better than its own.
+    """
+    _need_episodes(ds)
+    feats = ds.features
+    if STATE not in feats or ACTION not in feats:
+        raise CheckNotApplicable(f"needs both {STATE!r} and {ACTION!r}")
+    if feature_width(feats[STATE]) != feature_width(feats[ACTION]):
+        raise CheckNotApplicable(f"{STATE} and {ACTION} differ in width: no channel-to-channel pairing")
+    names_s, names_a = feats[STATE].get("names"), feats[ACTION].get("names")
+    if isinstance(names_s, list) and isinstance(names_a, list) and names_s != names_a:
+        raise CheckNotApplicable(f"{STATE} and {ACTION} name different channels")
+    findings = []
+    for rows in _feature_episodes(ds, STATE):
+        action, state = rows.features.get(ACTION), rows.features[STATE]
+        if action is None or len(state) < 2 * MIN_FRAMES_FOR_MOTION:
+            continue
+        if not (np.all(np.isfinite(action)) and np.all(np.isfinite(state))):
+            continue
+        corr = _best_lag_correlation(action, state)
+        moving = (np.std(np.diff(action, axis=0), axis=0) > 0) & (np.std(np.diff(state, axis=0), axis=0) > 0)
+        own = np.diag(corr)
+        flipped = [int(i) for i in np.flatnonzero(moving & (own < -SIGN_FLIP_CORRELATION))]
+        if flipped:
+            findings.append(Finding("action.sign_flip", Severity.ERROR, f"action dim(s) {flipped} anti-correlated "
+                                    "with their own state response", file=rows.data_file, episode=rows.index,
+                                    feature=ACTION, evidence={"dims": flipped,
+                                                              "correlation": [round(float(own[i]), 3) for i in flipped]}))
+        swapped = {}
+        for i in np.flatnonzero(moving).tolist():
+            if i in flipped:
+                continue
+            k = int(np.argmax(corr[i]))
+            if k != i and corr[i, k] > SIGN_FLIP_CORRELATION and corr[i, k] - own[i] > PERMUTATION_MARGIN:
+                swapped[i] = k
+        if swapped:
+            findings.append(Finding("action.permuted", Severity.ERROR, "action channel(s) follow another state "
+                                    f"dimension: {', '.join(f'{i}->{k}' for i, k in swapped.items())}",
+                                    file=rows.data_file, episode=rows.index, feature=ACTION,
+                                    evidence={"action_to_state": {str(i): k for i, k in swapped.items()}}))
+    return findings
+
+
+def check_joint_units(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
+    """State joints against the robot model's limits: degrees stored for radians, a flipped sign, or overrun."""
+    _need_episodes(ds)
+    robot = ctx.robot
+    if robot is None:
+        raise CheckNotApplicable("no robot model: pass --robot panda|ur5e (info.json robot_type is not one)")
+    if STATE not in ds.features or feature_width(ds.features[STATE]) < len(robot.joint_names):
+        raise CheckNotApplicable(f"{STATE} is narrower than {robot.name}'s {len(robot.joint_names)} joints")
+    n = len(robot.joint_names)
+    lo, hi = robot.lower - JOINT_LIMIT_MARGIN, robot.upper + JOINT_LIMIT_MARGIN
+
+    def inside(v: np.ndarray) -> np.ndarray:
+        return (v.min(0) >= lo) & (v.max(0) <= hi)
+
+    findings = []
+    for rows in _feature_episodes(ds, STATE):
+        q = rows.features[STATE][:, :n]
+        q = q[np.all(np.isfinite(q), axis=1)]
+        if not len(q):
+            continue
+        out = ~inside(q)
+        if not out.any():
+            continue
+        as_radians, negated = inside(np.deg2rad(q)), inside(-q)
+        where = dict(file=rows.data_file, episode=rows.index, feature=STATE)
+        degrees = [int(j) for j in np.flatnonzero(out & as_radians)]
+        flipped = [int(j) for j in np.flatnonzero(out & ~as_radians & negated)]
+        overrun = [int(j) for j in np.flatnonzero(out & ~as_radians & ~negated)]
+        span = {str(j): [round(float(q[:, j].min()), 4), round(float(q[:, j].max()), 4)] for j in np.flatnonzero(out)}
+        limits = {str(j): [round(float(robot.lower[j]), 4), round(float(robot.upper[j]), 4)]
+                  for j in np.flatnonzero(out)}
+        if degrees:
+            findings.append(Finding("units.degrees_for_radians", Severity.ERROR, f"joint(s) "
+                                    f"{[robot.joint_names[j] for j in degrees]} outside {robot.name}'s limits in rad "
+                                    "but inside them read as degrees", evidence={"dims": degrees, "range": span,
+                                                                                "limits_rad": limits}, **where))
+        if flipped:
+            findings.append(Finding("units.sign_flip", Severity.ERROR, f"joint(s) "
+                                    f"{[robot.joint_names[j] for j in flipped]} outside {robot.name}'s limits but "
+                                    "inside them negated", evidence={"dims": flipped, "range": span,
+                                                                     "limits_rad": limits}, **where))
+        if overrun:
+            findings.append(Finding("units.outside_joint_limits", Severity.ERROR, f"joint(s) "
+                                    f"{[robot.joint_names[j] for j in overrun]} outside {robot.name}'s limits",
+                                    evidence={"dims": overrun, "range": span, "limits_rad": limits}, **where))
+    return findings
+
+
+# ------------------------------------------------------------------------------------------------ stats / splits
+
+
+def _moments(episodes: list[Episode], key: str) -> dict[str, np.ndarray] | None:
+    values = [e.features[key] for e in episodes if key in e.features and len(e.features[key])]
+    if not values:
+        return None
+    v = np.concatenate(values)
+    return {"mean": v.mean(0), "std": v.std(0), "min": v.min(0), "max": v.max(0)}
+
+
+def _stats_match(stored: dict, computed: dict[str, np.ndarray]) -> bool | None:
+    """Whether stored mean/std/min/max equal ``computed`` within STATS_TOLERANCE of the range; None: unusable."""
+    span = np.abs(computed["max"] - computed["min"])
+    for stat in ("mean", "std", "min", "max"):
+        if stat not in stored:
+            return None
+        try:
+            s = np.asarray(stored[stat], dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            return None
+        c = computed[stat].reshape(-1)
+        if s.shape != c.shape:
+            return False
+        with np.errstate(invalid="ignore"):
+            close = (np.abs(s - c) <= STATS_TOLERANCE * span + 1e-6) | (np.isnan(s) & np.isnan(c))
+        if not np.all(close):
+            return False
+    return True
+
+
+def check_stats(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
+    """stats.json vs statistics recomputed over all episodes and over the declared train split.
+
+    Normalisation statistics that match all episodes while held-out episodes exist were computed over
+    the held-out split too: the test set leaked into training.
+    """
+    _need_episodes(ds)
+    if ds.stats is None:
+        return [Finding("stats.missing", Severity.WARNING, "no usable meta/stats.json: a policy has no "
+                        "normalisation statistics", file=STATS)]
+    if not isinstance(ds.stats, dict):
+        return [Finding("stats.missing", Severity.ERROR, "meta/stats.json is not an object", file=STATS)]
+    findings = []
+    all_eps = [e for _, e in sorted(ds.episodes.items())]
+    train_ids = set(ds.splits().get("train", ds.episodes))
+    train_eps = [e for e in all_eps if e.index in train_ids]
+    held_out = len(train_eps) < len(all_eps)
+    leaked, stale = [], []
+    for key in ds.numeric_features():
+        stored = ds.stats.get(key)
+        if stored is None:
+            findings.append(Finding("stats.feature_missing", Severity.WARNING, "feature has no entry in stats.json",
+                                    file=STATS, feature=key))
+            continue
+        whole = _moments(all_eps, key)
+        if whole is None:
+            continue
+        findings += _quantile_order(stored, key)
+        match_all = _stats_match(stored, whole)
+        train = _moments(train_eps, key) if train_eps else None
+        match_train = _stats_match(stored, train) if train is not None else None
+        if match_all is None:
+            findings.append(Finding("stats.feature_missing", Severity.WARNING, "stats.json entry lacks "
+                                    "mean/std/min/max", file=STATS, feature=key))
+        elif held_out and match_all and not match_train:
+            leaked.append(key)
+        elif not (match_train if held_out else match_all):
+            stale.append(key)
+    if leaked:
+        held = sorted(set(ds.episodes) - train_ids)
+        findings.append(Finding("stats.heldout_leak", Severity.ERROR, f"stats.json of {leaked} match all episodes "
+                                f"including the {len(held)} outside the train split, not the train split alone",
+                                file=STATS, feature=leaked[0], evidence={"features": leaked, "held_out": held[:50],
+                                                                         "splits": sorted(ds.splits())}))
+    if stale:
+        findings.append(Finding("stats.stale", Severity.ERROR, f"stats.json of {stale} match neither the train "
+                                "split nor all episodes", file=STATS, feature=stale[0], evidence={"features": stale}))
+    return findings
+
+
+def _quantile_order(stored: dict, key: str) -> list[Finding]:
+    order = [k for k in ("min", "q01", "q10", "q50", "q90", "q99", "max") if k in stored]
+    if len(order) < 3:
+        return []
+    try:
+        q = np.stack([np.asarray(stored[k], dtype=np.float64).reshape(-1) for k in order])
+    except (TypeError, ValueError):
+        return [Finding("stats.quantile_order", Severity.ERROR, "quantiles of unequal shape", file=STATS, feature=key)]
+    bad = np.flatnonzero(np.any(np.diff(q, axis=0) < -1e-6, axis=0))
+    if len(bad):
+        return [Finding("stats.quantile_order", Severity.ERROR, f"{'<='.join(order)} violated in dim(s) "
+                        f"{bad.tolist()}", file=STATS, feature=key, evidence={"dims": bad.tolist()})]
+    return []
+
+
+def check_episode_stats(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
+    """Per-episode stats in meta/episodes vs that episode's rows (stale after an edit of the data)."""
+    _need_episodes(ds)
+    if not ds.episode_meta:
+        raise CheckNotApplicable("meta/episodes could not be read")
+    if not any(k.startswith("stats/") for m in ds.episode_meta.values() for k in m):
+        raise CheckNotApplicable("meta/episodes holds no per-episode stats")
+    findings = []
+    for ep, meta in sorted(ds.episode_meta.items()):
+        rows = ds.episodes.get(ep)
+        if rows is None:
+            continue
+        stale = []
+        for key, values in rows.features.items():
+            stored = {s: meta.get(f"stats/{key}/{s}") for s in ("mean", "std", "min", "max")}
+            if any(v is None for v in stored.values()) or not len(values):
+                continue
+            if _stats_match(stored, _moments([rows], key)) is False:
+                stale.append(key)
+        if stale:
+            findings.append(Finding("stats.episode_stale", Severity.WARNING, f"meta/episodes stats of {stale} do not "
+                                    "match the episode's rows", file=meta["_file"], episode=ep, feature=stale[0],
+                                    evidence={"features": stale}))
+    return findings
+
+
+def episode_content_hash(rows: Episode) -> str:
+    """Digest of an episode's measurements (not its bookkeeping), so a copy under another index matches."""
+    digest = hashlib.blake2b(digest_size=16)
+    for key in sorted(rows.features):
+        digest.update(key.encode())
+        digest.update(np.ascontiguousarray(rows.features[key]).tobytes())
+    return digest.hexdigest()
+
+
+def check_duplicates(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
+    """Episodes with identical content; one in two declared splits (or a copy across splits) leaks the test set."""
+    _need_episodes(ds)
+    splits = ds.splits()
+    membership: dict[int, list[str]] = {}
+    for name, eps in splits.items():
+        for ep in eps:
+            membership.setdefault(ep, []).append(name)
+    findings = []
+    for ep, names in sorted(membership.items()):
+        if len(names) > 1:
+            findings.append(Finding("splits.overlap", Severity.ERROR, f"episode declared in splits {names}",
+                                    file=INFO, episode=ep, feature="splits", evidence={"splits": names}))
+    groups: dict[str, list[int]] = {}
+    for ep, rows in sorted(ds.episodes.items()):
+        if rows.length:
+            groups.setdefault(episode_content_hash(rows), []).append(ep)
+    for digest, eps in groups.items():
+        if len(eps) < 2:
+            continue
+        split_of = {ep: tuple(membership.get(ep, ["(none)"])) for ep in eps}
+        across = len(set(split_of.values())) > 1
+        findings.append(Finding("splits.duplicate_across" if across else "episodes.duplicate",
+                                Severity.ERROR if across else Severity.WARNING,
+                                f"episodes {eps} hold identical data" + (
+                                    f" in different splits {sorted(set(s for v in split_of.values() for s in v))}"
+                                    if across else ""), file=ds.episodes[eps[-1]].data_file, episode=eps[-1],
+                                evidence={"episodes": eps, "content_hash": digest,
+                                          "splits": {str(k): list(v) for k, v in split_of.items()}}))
+    return findings
+
+
+# ------------------------------------------------------------------------------------------------ video / tasks
+
+
+def check_videos(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
+    """Per episode: decoded frames of each camera within its from/to window vs its parquet rows."""
+    _need_episodes(ds)
+    if not ds.camera_keys("video"):
+        raise CheckNotApplicable("no video features declared")
+    if not ds.segments:
+        raise CheckNotApplicable("no episode video locations in meta/episodes")
+    fps = ds.fps or 0.0
+    tolerance = 0.5 / fps if fps else 1e-3
+    findings = []
+    for file, video in sorted(ds.videos.items()):
+        key = next(s.key for s in ds.segments if s.file == file)
+        if video.error:
+            findings.append(Finding("video.undecodable", Severity.ERROR, video.error, file=file, feature=key,
+                                    evidence={"frames_decoded": len(video.frame_times)}))
+        declared = ds.features.get(key, {})
+        names, shape = declared.get("names") or [], declared.get("shape") or []
+        if video.size and len(shape) == 3 and {"height", "width"} <= set(names):
+            expected = (int(shape[names.index("height")]), int(shape[names.index("width")]))
+            if tuple(video.size) != expected:
+                findings.append(Finding("video.resolution", Severity.ERROR, f"{video.size[1]}x{video.size[0]}, "
+                                        f"info.json says {expected[1]}x{expected[0]}", file=file, feature=key))
+        if video.fps and fps and abs(video.fps - fps) > 0.01 * fps:
+            findings.append(Finding("video.fps", Severity.WARNING, f"stream rate {video.fps:g} fps, info.json "
+                                    f"says {fps:g}", file=file, feature=key))
+    for seg in ds.segments:
+        video, rows = ds.videos.get(seg.file), ds.episodes.get(seg.episode)
+        if video is None or rows is None:
+            continue
+        t = video.frame_times
+        count = int(np.count_nonzero((t >= seg.t_from - tolerance) & (t < seg.t_to - tolerance)))
+        where = dict(file=seg.file, episode=seg.episode, feature=seg.key)
+        if count != rows.length:
+            findings.append(Finding("video.frame_count", Severity.ERROR, f"{count} video frame(s) in "
+                                    f"[{seg.t_from:.3f}, {seg.t_to:.3f}) s, {rows.length} parquet rows",
+                                    evidence={"video_frames": count, "parquet_rows": rows.length}, **where))
+        elif fps and abs((seg.t_to - seg.t_from) - rows.length / fps) > tolerance:
+            findings.append(Finding("video.window", Severity.WARNING, f"window {seg.t_to - seg.t_from:.3f} s, "
+                                    f"{rows.length} rows at {fps:g} fps last {rows.length / fps:.3f} s",
+                                    **where))
+    return findings
+
+
+def check_tasks(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
+    """Every task_index row and every episode's task names resolve in meta/tasks.parquet."""
+    _need_episodes(ds)
+    if ds.tasks is None:
+        raise CheckNotApplicable(f"{TASKS} could not be read")
+    findings = []
+    known = set(ds.tasks)
+    texts = set(ds.tasks.values())
+    for ep, rows in sorted(ds.episodes.items()):
+        if rows.task_index is None:
+            continue
+        unknown = sorted(set(np.unique(rows.task_index).astype(int).tolist()) - known)
+        if unknown:
+            findings.append(Finding("tasks.unknown_index", Severity.ERROR, f"task_index {unknown} not in {TASKS}",
+                                    file=rows.data_file, episode=ep, feature="task_index",
+                                    evidence={"unknown": unknown, "known": sorted(known)}))
+    for ep, meta in sorted(ds.episode_meta.items()):
+        missing = [t for t in (meta.get("tasks") or []) if t not in texts]
+        if missing:
+            findings.append(Finding("tasks.unknown_text", Severity.ERROR, f"tasks {missing} not in {TASKS}",
+                                    file=meta["_file"], episode=ep, feature="tasks"))
+    total = (ds.info or {}).get("total_tasks")
+    if isinstance(total, int) and total != len(ds.tasks):
+        findings.append(Finding("tasks.count", Severity.ERROR, f"info.json says {total} tasks, {TASKS} holds "
+                                f"{len(ds.tasks)}", file=INFO, feature="total_tasks"))
+    return findings
+
+
+def check_episode_lengths(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
+    """Episodes far shorter or longer than the rest (a recording cut off or left running)."""
+    _need_episodes(ds)
+    lengths = np.array([e.length for _, e in sorted(ds.episodes.items())], float)
+    if len(lengths) < 5:
+        raise CheckNotApplicable("fewer than 5 episodes: no length distribution")
+    median = float(np.median(lengths))
+    sigma = 1.4826 * float(np.median(np.abs(lengths - median)))
+    findings = []
+    for (ep, rows), n in zip(sorted(ds.episodes.items()), lengths):
+        if sigma > 0 and abs(n - median) > 5 * sigma and (n < 0.5 * median or n > 2 * median):
+            findings.append(Finding("episodes.length_outlier", Severity.WARNING, f"{int(n)} frames, median "
+                                    f"{median:g}", file=rows.data_file, episode=ep,
+                                    evidence={"frames": int(n), "median": median}))
+    return findings
+
+
+CHECKS: dict[str, CheckFn] = {
+    "schema": check_schema,
+    "episode_ledger": check_episode_ledger,
+    "index_contiguity": check_index_contiguity,
+    "timestamps": check_timestamps,
+    "finite": check_finite,
+    "frozen": check_frozen,
+    "spikes": check_spikes,
+    "action_state": check_action_state,
+    "joint_units": check_joint_units,
+    "stats": check_stats,
+    "episode_stats": check_episode_stats,
+    "duplicates": check_duplicates,
+    "videos": check_videos,
+    "tasks": check_tasks,
+    "episode_lengths": check_episode_lengths,
+}

@@ -1,0 +1,70 @@
+"""Run every check that applies to a dataset and gather one report."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from demogate.audit.checks import CHECKS, AuditContext, RobotLimits
+from demogate.audit.dataset import INFO, AuditDataset, load
+from demogate.audit.findings import CheckNotApplicable, Finding, Severity, Skipped
+
+REPORT_VERSION = "demogate.audit/1"
+
+
+@dataclass
+class AuditReport:
+    dataset: str
+    robot: str | None
+    findings: list[Finding]
+    ran: list[str]
+    skipped: list[Skipped]
+    episodes: int
+    frames: int
+    seconds: float
+    usable: bool  # False: not a LeRobot v3 dataset this audit can read at all
+    counts: dict[str, int] = field(default_factory=dict)
+
+    def worst(self) -> Severity | None:
+        return max((f.severity for f in self.findings), default=None)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"report_version": REPORT_VERSION, "dataset": self.dataset, "robot": self.robot,
+                "usable": self.usable, "episodes": self.episodes, "frames": self.frames,
+                "seconds": round(self.seconds, 4), "counts": self.counts, "checks_run": self.ran,
+                "checks_skipped": [{"check": s.check, "reason": s.reason} for s in self.skipped],
+                "findings": [f.to_dict() for f in self.findings]}
+
+
+def run_checks(ds: AuditDataset, ctx: AuditContext) -> tuple[list[Finding], list[str], list[Skipped]]:
+    findings, ran, skipped = list(ds.findings), [], []
+    for name, check in CHECKS.items():
+        try:
+            findings += check(ds, ctx)
+        except CheckNotApplicable as exc:
+            skipped.append(Skipped(name, str(exc)))
+        else:
+            ran.append(name)
+    findings.sort(key=lambda f: (-f.severity, f.episode if f.episode is not None else -1, f.check))
+    return findings, ran, skipped
+
+
+def audit(root: str | Path, robot: RobotLimits | None = None) -> AuditReport:
+    """Read the dataset at ``root`` (never writing to it) and run every applicable check."""
+    start = time.perf_counter()
+    ds = load(root)
+    findings, ran, skipped = run_checks(ds, AuditContext(robot=robot))
+    counts = {s.name.lower(): sum(f.severity == s for f in findings) for s in Severity}
+    return AuditReport(dataset=str(root), robot=robot.name if robot else None, findings=findings, ran=ran,
+                       skipped=skipped, episodes=len(ds.episodes),
+                       frames=sum(e.length for e in ds.episodes.values()),
+                       seconds=time.perf_counter() - start, usable=ds.info is not None, counts=counts)
+
+
+def unusable_reason(report: AuditReport) -> str | None:
+    if report.usable:
+        return None
+    first = next((f for f in report.findings if f.file and f.file.endswith(INFO)), None)
+    return f"{first.file}: {first.message}" if first else f"{report.dataset}: not a LeRobot v3 dataset"
