@@ -42,10 +42,10 @@ MIN_FRAMES_FOR_MOTION = 8
 # A step is a spike when it exceeds both the median step times this and the median + this many robust sigmas.
 SPIKE_FACTOR = 8.0
 SPIKE_SIGMAS = 10.0
-# Action-vs-state response: a correlation below -this is a sign flip; a channel following another
-# state dimension better than its own by this margin is a permutation.
+# Action-vs-state response: a correlation below -this is a sign flip; a channel whose unexplained variance
+# against another state dimension is under this fraction of that against its own is a permutation.
 SIGN_FLIP_CORRELATION = 0.5
-PERMUTATION_MARGIN = 0.3
+PERMUTATION_RESIDUAL_RATIO = 0.25
 MAX_RESPONSE_LAG = 5
 # Slack around the robot model's joint limits (rad), so a joint resting on its stop is not a finding.
 JOINT_LIMIT_MARGIN = 0.05
@@ -393,17 +393,32 @@ def check_spikes(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
     return findings
 
 
-def _best_lag_correlation(action: np.ndarray, state: np.ndarray) -> np.ndarray:
-    """corr(d action_i, d state_k) at the lag (action leading) that best lines each channel up with itself."""
-    da, dstate = np.diff(action, axis=0), np.diff(state, axis=0)
+def _median3(values: np.ndarray) -> np.ndarray:
+    """Running median of three rows: a one-frame teleport must not decide how channels correlate."""
+    padded = np.concatenate([values[:1], values, values[-1:]])
+    return np.median(np.stack([padded[:-2], padded[1:-1], padded[2:]]), axis=0)
+
+
+def _best_lag_correlation(action: np.ndarray, state: np.ndarray) -> np.ndarray | None:
+    """corr(action_i[t], state_k[t + lag]) at the lag (action leading) where the channels line up best.
+
+    Levels, not steps: LeRobot arm actions are absolute joint targets, and steps would amplify the noise.
+    Rows where the action repeats its previous row (a frozen publisher) say nothing about the pairing.
+    """
+    action, state = _median3(action), _median3(state)
+    live = np.flatnonzero(np.r_[True, np.any(np.diff(action, axis=0) != 0, axis=1)])
     best, best_score = None, -np.inf
-    for lag in range(0, min(MAX_RESPONSE_LAG, len(da) - MIN_FRAMES_FOR_MOTION) + 1):
-        a = da[: len(da) - lag]
-        s = dstate[lag:]
+    for lag in range(0, MAX_RESPONSE_LAG + 1):
+        t = live[live + lag < len(state)]
+        if len(t) < 2 * MIN_FRAMES_FOR_MOTION:
+            break
+        a, s = action[t], state[t + lag]
         a = (a - a.mean(0)) / (a.std(0) + 1e-12)
         s = (s - s.mean(0)) / (s.std(0) + 1e-12)
         corr = a.T @ s / len(a)
-        score = float(np.sum(np.abs(np.diag(corr))))
+        # Best match per action channel, whichever state dimension and sign: lines up permuted or flipped
+        # channels as well as correct ones.
+        score = float(np.sum(np.max(np.abs(corr), axis=1)))
         if score > best_score:
             best, best_score = corr, score
     return best
@@ -412,8 +427,8 @@ def _best_lag_correlation(action: np.ndarray, state: np.ndarray) -> np.ndarray:
 def check_action_state(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
     """Each action channel should drive its own state dimension the same way round.
 
-    Sign flip: the state moves against the action. Permutation: an action channel follows another
-    state dimension much better than its own.
+    Sign flip: the channel's strongest response is its own state dimension, moving against it.
+    Permutation: an action channel follows another state dimension much better than its own.
     """
     _need_episodes(ds)
     feats = ds.features
@@ -432,26 +447,30 @@ def check_action_state(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
         if not (np.all(np.isfinite(action)) and np.all(np.isfinite(state))):
             continue
         corr = _best_lag_correlation(action, state)
+        if corr is None:
+            continue
         moving = (np.std(np.diff(action, axis=0), axis=0) > 0) & (np.std(np.diff(state, axis=0), axis=0) > 0)
         own = np.diag(corr)
-        flipped = [int(i) for i in np.flatnonzero(moving & (own < -SIGN_FLIP_CORRELATION))]
-        if flipped:
-            findings.append(Finding("action.sign_flip", Severity.ERROR, f"action dim(s) {flipped} anti-correlated "
-                                    "with their own state response", file=rows.data_file, episode=rows.index,
-                                    feature=ACTION, evidence={"dims": flipped,
-                                                              "correlation": [round(float(own[i]), 3) for i in flipped]}))
-        swapped = {}
+        where = dict(file=rows.data_file, episode=rows.index, feature=ACTION)
+        swapped, flipped = {}, []
         for i in np.flatnonzero(moving).tolist():
-            if i in flipped:
-                continue
-            k = int(np.argmax(corr[i]))
-            if k != i and corr[i, k] > SIGN_FLIP_CORRELATION and corr[i, k] - own[i] > PERMUTATION_MARGIN:
+            k = int(np.argmax(np.abs(corr[i])))
+            if k == i and own[i] < -SIGN_FLIP_CORRELATION:
+                flipped.append(i)
+            elif k != i and abs(corr[i, k]) > SIGN_FLIP_CORRELATION and \
+                    1 - corr[i, k] ** 2 < PERMUTATION_RESIDUAL_RATIO * (1 - own[i] ** 2):
                 swapped[i] = k
         if swapped:
             findings.append(Finding("action.permuted", Severity.ERROR, "action channel(s) follow another state "
                                     f"dimension: {', '.join(f'{i}->{k}' for i, k in swapped.items())}",
-                                    file=rows.data_file, episode=rows.index, feature=ACTION,
-                                    evidence={"action_to_state": {str(i): k for i, k in swapped.items()}}))
+                                    evidence={"action_to_state": {str(i): k for i, k in swapped.items()},
+                                              "correlation": {str(i): round(float(corr[i, k]), 3)
+                                                              for i, k in swapped.items()}}, **where))
+        if flipped:
+            findings.append(Finding("action.sign_flip", Severity.ERROR, f"action dim(s) {flipped} anti-correlated "
+                                    "with their own state response",
+                                    evidence={"dims": flipped,
+                                              "correlation": [round(float(own[i]), 3) for i in flipped]}, **where))
     return findings
 
 
