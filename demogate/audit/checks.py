@@ -30,7 +30,7 @@ ACTION = "action"
 
 # A timestamp step is a gap when it spans more than this many periods; below it, it is jitter.
 GAP_PERIODS = 1.5
-# Mean step off the 1/fps grid, as a fraction of the period, above which timing is reported as irregular.
+# Mean deviation of the steps from their median, as a fraction of the period, above which timing is irregular.
 JITTER_FRACTION = 0.1
 # Median step vs 1/fps: a relative mismatch above this means the declared fps is wrong.
 PERIOD_TOLERANCE = 0.02
@@ -263,10 +263,11 @@ def check_timestamps(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
                 findings.append(Finding("time.period", Severity.ERROR, f"median step {median * 1e3:.2f} ms, "
                                         f"info.json fps {fps:g} means {period * 1e3:.2f} ms",
                                         evidence={"median_step_s": median, "period_s": period}, **where))
-            jitter = float(np.mean(np.abs(regular - period)))
+            # Around the median step, so a wrong fps is one finding (period), not two.
+            jitter = float(np.mean(np.abs(regular - median)))
             if jitter > JITTER_FRACTION * period:
-                findings.append(Finding("time.jitter", Severity.WARNING, f"steps off the 1/fps grid by "
-                                        f"{jitter * 1e3:.2f} ms on average", evidence={"mean_jitter_s": jitter},
+                findings.append(Finding("time.jitter", Severity.WARNING, f"steps vary by {jitter * 1e3:.2f} ms on "
+                                        "average around their median", evidence={"mean_jitter_s": jitter},
                                         **where))
         gaps = np.flatnonzero(dt >= GAP_PERIODS * period)
         if not len(gaps):
@@ -497,7 +498,9 @@ def check_joint_units(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
         out = ~inside(q)
         if not out.any():
             continue
-        as_radians, negated = inside(np.deg2rad(q)), inside(-q)
+        # Read as degrees only what no revolute joint reaches in radians: twice the joint's own reach.
+        too_large = np.abs(q).max(0) > 2 * np.maximum(np.abs(robot.lower), np.abs(robot.upper))
+        as_radians, negated = inside(np.deg2rad(q)) & too_large, inside(-q)
         where = dict(file=rows.data_file, episode=rows.index, feature=STATE)
         degrees = [int(j) for j in np.flatnonzero(out & as_radians)]
         flipped = [int(j) for j in np.flatnonzero(out & ~as_radians & negated)]
@@ -689,8 +692,12 @@ def check_duplicates(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
 
 
 def check_videos(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
-    """Per episode: decoded frames of each camera within its from/to window vs its parquet rows."""
-    _need_episodes(ds)
+    """Per episode: decoded frames of each camera within its from/to window vs its parquet rows.
+
+    Where the data file is unreadable, the episode's length in meta/episodes stands in for its rows, so a
+    truncated mp4 is still found.
+    """
+    _need_info(ds)
     if not ds.camera_keys("video"):
         raise CheckNotApplicable("no video features declared")
     if not ds.segments:
@@ -715,19 +722,21 @@ def check_videos(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
                                     f"says {fps:g}", file=file, feature=key))
     for seg in ds.segments:
         video, rows = ds.videos.get(seg.file), ds.episodes.get(seg.episode)
-        if video is None or rows is None:
+        length = rows.length if rows is not None else ds.episode_meta.get(seg.episode, {}).get("length")
+        if video is None or length is None:
             continue
+        length = int(length)
+        counted = "parquet rows" if rows is not None else "frames by meta/episodes length"
         t = video.frame_times
         count = int(np.count_nonzero((t >= seg.t_from - tolerance) & (t < seg.t_to - tolerance)))
         where = dict(file=seg.file, episode=seg.episode, feature=seg.key)
-        if count != rows.length:
+        if count != length:
             findings.append(Finding("video.frame_count", Severity.ERROR, f"{count} video frame(s) in "
-                                    f"[{seg.t_from:.3f}, {seg.t_to:.3f}) s, {rows.length} parquet rows",
-                                    evidence={"video_frames": count, "parquet_rows": rows.length}, **where))
-        elif fps and abs((seg.t_to - seg.t_from) - rows.length / fps) > tolerance:
+                                    f"[{seg.t_from:.3f}, {seg.t_to:.3f}) s, {length} {counted}",
+                                    evidence={"video_frames": count, "parquet_rows": length}, **where))
+        elif fps and abs((seg.t_to - seg.t_from) - length / fps) > tolerance:
             findings.append(Finding("video.window", Severity.WARNING, f"window {seg.t_to - seg.t_from:.3f} s, "
-                                    f"{rows.length} rows at {fps:g} fps last {rows.length / fps:.3f} s",
-                                    **where))
+                                    f"{length} rows at {fps:g} fps last {length / fps:.3f} s", **where))
     return findings
 
 

@@ -149,8 +149,9 @@ def _read_json(ds: AuditDataset, name: str) -> Any:
 
 
 def _read_parquet(ds: AuditDataset, path: Path, columns: list[str] | None = None) -> pa.Table | None:
+    # ParquetFile, not pq.read_table: the latter imports pyarrow.dataset and pandas (half a second per run).
     try:
-        return pq.read_table(path, columns=columns)
+        return pq.ParquetFile(path).read(columns=columns)
     except (pa.ArrowException, OSError) as exc:
         ds.note("structure.parquet_unreadable", path, f"unreadable Parquet ({exc})")
         return None
@@ -223,13 +224,26 @@ def _read_episode_meta(ds: AuditDataset) -> None:
             ds.episode_meta[ep] = dict(row, _file=ds.rel(file))
 
 
+def _numpy(column: pa.ChunkedArray | pa.Array) -> np.ndarray:
+    """A primitive column as a numpy view of its buffer.
+
+    pyarrow's own to_numpy imports pandas on first use (half a second per run, more than the checks take);
+    columns with nulls or packed booleans still go through it.
+    """
+    array = column.combine_chunks() if isinstance(column, pa.ChunkedArray) else column
+    if array.null_count == 0 and (pa.types.is_integer(array.type) or pa.types.is_floating(array.type)):
+        dtype = np.dtype(array.type.to_pandas_dtype())
+        return np.frombuffer(array.buffers()[1], dtype=dtype, count=len(array), offset=array.offset)
+    return array.to_numpy(zero_copy_only=False)
+
+
 def _vectors(column: pa.ChunkedArray) -> np.ndarray | None:
     """A numeric column as (rows, width) float64, or None when it is not numeric or its rows differ in width."""
     column = column.combine_chunks()
     if pa.types.is_fixed_size_list(column.type):
         values, width = column.flatten(), column.type.list_size
     elif pa.types.is_list(column.type) or pa.types.is_large_list(column.type):
-        lengths = pc.list_value_length(column).to_numpy(zero_copy_only=False)
+        lengths = _numpy(pc.list_value_length(column))
         if len(lengths) == 0 or not np.all(lengths == lengths[0]):
             return None
         values, width = column.flatten(), int(lengths[0])
@@ -238,7 +252,7 @@ def _vectors(column: pa.ChunkedArray) -> np.ndarray | None:
     if not (pa.types.is_floating(values.type) or pa.types.is_integer(values.type)
             or pa.types.is_boolean(values.type)):
         return None
-    array = values.to_numpy(zero_copy_only=False).astype(np.float64)
+    array = _numpy(values).astype(np.float64)
     return array.reshape(len(column), width)
 
 
@@ -258,9 +272,9 @@ def _read_data(ds: AuditDataset) -> None:
         if "episode_index" not in table.column_names:
             ds.note("structure.column_missing", file, "column missing", feature="episode_index")
             continue
-        episode_col = table.column("episode_index").to_numpy().astype(np.int64)
+        episode_col = _numpy(table.column("episode_index")).astype(np.int64)
         arrays = {k: _vectors(table.column(k)) for k in wanted if k in table.column_names}
-        bookkeeping = {k: table.column(k).to_numpy(zero_copy_only=False) for k in BOOKKEEPING
+        bookkeeping = {k: _numpy(table.column(k)) for k in BOOKKEEPING
                        if k in table.column_names and k != "episode_index"}
         # Rows of one episode are contiguous in LeRobot's writer, but a stable sort makes no such assumption.
         order = np.argsort(episode_col, kind="stable")

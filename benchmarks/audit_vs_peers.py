@@ -1,0 +1,235 @@
+"""demogate-audit against peer LeRobot dataset checkers on one dataset with known injected defects.
+
+Builds (in a temporary directory) a 16-episode Panda LeRobot v3 dataset with LeRobot's own writer and 12
+injected defects (tests/fixtures/lerobot_defects.py), runs ``demogate-audit`` and every peer installed in
+benchmarks/peers/.venv (``bash benchmarks/peers/setup.sh``) on it, maps each tool's findings onto the
+injected defects and prints, side by side: defects found (of 12), false findings, frames per second
+(whole process, best of --repeat runs) and ratios against the fastest peer. It also checks that no tool
+changed a byte of the dataset.
+
+Matching: a finding detects a defect when its text names the defect's kind (patterns below) and it names
+the defect's episode, or names no episode at all. A finding naming only defective episodes that matches
+no kind is a side effect of that defect and counted as neither. Everything else at warning level or above
+is a false finding, and so is a clock jump reported as dropped frames (no frame was lost).
+
+    python benchmarks/audit_vs_peers.py [--frames 300] [--repeat 3] [--keep DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shlex
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from demogate.io import sha256_file  # noqa: E402
+from tests.fixtures.lerobot_defects import InjectedDefect, write_defective_panda  # noqa: E402
+
+PEER_BIN = REPO / "benchmarks" / "peers" / ".venv" / "bin"
+
+# What a finding must say to detect each kind of defect.
+KIND_PATTERNS = {
+    "non_finite": r"\bnan\b|\binf\b|non.?finite|invalid_values",
+    "frozen": r"frozen|identical|stuck|idle",
+    "teleport": r"spike|teleport|discontinu|accelerat|velocity|outlier",
+    "sign_flip": r"sign",
+    "permuted": r"permut|swap|another state",
+    "degrees": r"degree|unit|joint.?limit|out of range|outside",
+    "drop": r"drop|missing.?frame|dropout|gap",
+    "clock_jump": r"clock|timestamp jump|drift|interval|grid|jitter|off the",
+    "task_index": r"task",
+    "duplicate_across_splits": r"duplicat",
+    "video_truncated": r"video|frame.?count|frames in|decod|mp4|\bsegment",
+    "stats_leak": r"leak|held.?out|split",
+}
+# A clock jump loses no frame: calling it a drop is a wrong finding, not a detection.
+WRONG_CALLS = {"clock_jump": r"drop|missing.?frame|dropout"}
+
+
+@dataclass
+class ToolFinding:
+    tool_check: str
+    text: str
+    episodes: list[int]
+
+
+@dataclass
+class ToolResult:
+    tool: str
+    command: list[str]
+    findings: list[ToolFinding]
+    wall_s: float
+    exit_code: int
+    unchanged: bool
+
+
+def _episodes_in(text: str) -> list[int]:
+    found = {int(n) for n in re.findall(r"[Ee]pisodes?\s+(\d+)", text)}
+    found |= {int(n) for n in re.findall(r"\bep\s*(\d+)", text)}
+    for group in re.findall(r"[Ee]pisodes?[^\[\]]{0,40}\[([\d,\s()]+)\]", text):
+        found |= {int(n) for n in re.findall(r"\d+", group)}
+    return sorted(found)
+
+
+def parse_demogate(out: Path) -> list[ToolFinding]:
+    report = json.loads(out.read_text())
+    return [ToolFinding(f["check"], f"{f['check']} {f['feature'] or ''} {f['message']}",
+                        [f["episode"]] if f["episode"] is not None else [])
+            for f in report["findings"] if f["severity"] in ("warning", "error")]
+
+
+def parse_doctor(stdout: str) -> list[ToolFinding]:
+    report = json.loads(stdout[stdout.index("{"):])
+    return [ToolFinding(check["name"], f"{check['name']} {m['message']}", _episodes_in(m["message"]))
+            for check in report["checks"] for m in check["messages"] if m["severity"] in ("WARN", "FAIL")]
+
+
+def parse_robovet(out: Path) -> list[ToolFinding]:
+    report = json.loads(out.read_text())
+    findings = []
+    for r in report["results"]:
+        if r["severity"] not in ("WARN", "FAIL"):
+            continue
+        text = f"{r['check_id']} {r['title']} {r['summary']} {' '.join(r.get('details') or [])}"
+        findings.append(ToolFinding(r["check_id"], text, sorted(set(r.get("episodes") or []) |
+                                                                 set(_episodes_in(text)))))
+    return findings
+
+
+def parse_rda(out: Path) -> list[ToolFinding]:
+    report = json.loads(out.read_text())
+    findings = []
+    for ep in report["episodes"]:
+        for name, metric in ep["metrics"].items():
+            status = (metric.get("assessment") or {}).get("status")
+            if status not in (None, "pass", "na"):
+                findings.append(ToolFinding(name, f"{name} {metric.get('message', '')}", [int(ep["episode_index"])]))
+    return findings
+
+
+def score(findings: list[ToolFinding], defects: list[InjectedDefect]) -> tuple[set[str], int, int]:
+    """(defects detected, false findings, side effects on defective episodes)."""
+    defective = {d.episode for d in defects if d.episode is not None}
+    detected, false, side = set(), 0, 0
+    for f in findings:
+        text = f.text.lower()
+        wrong = any(d.episode in f.episodes and d.name in WRONG_CALLS and re.search(WRONG_CALLS[d.name], text)
+                    for d in defects)
+        hits = {d.name for d in defects if re.search(KIND_PATTERNS[d.name], text)
+                and (d.episode is None or not f.episodes or d.episode in f.episodes)}
+        if wrong:
+            hits.discard("clock_jump")
+            false += 1
+        if hits:
+            detected |= hits
+        elif not wrong:
+            if f.episodes and set(f.episodes) <= defective:
+                side += 1
+            else:
+                false += 1
+    return detected, false, side
+
+
+def _hashes(root: Path) -> dict[str, str]:
+    return {p.relative_to(root).as_posix(): sha256_file(p) for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def run_tool(tool: str, command: list[str], root: Path, repeat: int, env: dict) -> tuple[float, int, str]:
+    best, code, stdout = float("inf"), 0, ""
+    for _ in range(repeat):
+        start = time.perf_counter()
+        proc = subprocess.run(command, capture_output=True, text=True, env=env, cwd=REPO)
+        best = min(best, time.perf_counter() - start)
+        code, stdout = proc.returncode, proc.stdout
+    return best, code, stdout
+
+
+def tools(root: Path, out_dir: Path) -> dict[str, tuple[list[str], callable]]:
+    ours_json = out_dir / "demogate-audit.json"
+    table = {"demogate-audit": ([sys.executable, "-m", "demogate.audit", str(root), "--robot", "panda",
+                                 "--json", str(ours_json), "--md", str(out_dir / "demogate-audit.md")],
+                                lambda stdout: parse_demogate(ours_json))}
+    if (PEER_BIN / "lerobot-doctor").exists():
+        table["lerobot-doctor 0.2.0"] = ([str(PEER_BIN / "lerobot-doctor"), "check", str(root), "--json"],
+                                         parse_doctor)
+    if (PEER_BIN / "robovet").exists():
+        rv = out_dir / "robovet.json"
+        table["robovet 0.2.2"] = ([str(PEER_BIN / "robovet"), "doctor", str(root), "--json", str(rv)],
+                                  lambda stdout: parse_robovet(rv))
+    if (PEER_BIN / "rda").exists():
+        # rda writes its report inside the dataset unless told otherwise.
+        rda = out_dir / "rda.json"
+        table["robot-data-audit 0.11.0"] = ([str(PEER_BIN / "rda"), "audit", str(root), "--format", "json",
+                                             "-o", str(rda)], lambda stdout: parse_rda(rda))
+    return table
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--frames", type=int, default=300, help="frames per episode (16 episodes, 30 fps)")
+    parser.add_argument("--repeat", type=int, default=3, help="runs per tool; the fastest counts")
+    parser.add_argument("--keep", type=Path, help="build the dataset here and keep it (default: a temp dir)")
+    args = parser.parse_args(argv)
+    env = dict(os.environ, HF_HUB_OFFLINE="1", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"),
+               PYTHONPATH=str(REPO))
+    with tempfile.TemporaryDirectory() as tmp:
+        root = (args.keep or Path(tmp) / "dataset").resolve()
+        out_dir = Path(tmp) / "reports"
+        out_dir.mkdir()
+        if root.exists():
+            raise SystemExit(f"{root} exists: pass a new directory to --keep")
+        start = time.perf_counter()
+        defects = write_defective_panda(root, frames=args.frames)
+        frames = json.loads((root / "meta/info.json").read_text())["total_frames"]
+        print(f"dataset: {root} ({frames} frames, {len(defects)} injected defects, written in "
+              f"{time.perf_counter() - start:.1f} s)")
+        before = _hashes(root)
+        results = []
+        for tool, (command, parse) in tools(root, out_dir).items():
+            wall, code, stdout = run_tool(tool, command, root, args.repeat, env)
+            unchanged = _hashes(root) == before
+            results.append(ToolResult(tool, command, parse(stdout), wall, code, unchanged))
+        peers = [r for r in results if r.tool != "demogate-audit"]
+        fastest = min(peers, key=lambda r: r.wall_s) if peers else None
+        print()
+        header = (f"{'tool':<26} {'defects found':>13} {'false':>6} {'side':>5} {'frames/s':>10} "
+                  f"{'x fastest peer':>14} {'exit':>5} {'dataset unchanged':>18}")
+        print(header)
+        print("-" * len(header))
+        detections = {}
+        for r in results:
+            found, false, side = score(r.findings, defects)
+            detections[r.tool] = found
+            ratio = f"{fastest.wall_s / r.wall_s:.2f}" if fastest else "n/a"
+            print(f"{r.tool:<26} {len(found):>6} of {len(defects):<4} {false:>6} {side:>5} "
+                  f"{frames / r.wall_s:>10.0f} {ratio:>14} {r.exit_code:>5} {str(r.unchanged):>18}")
+        print()
+        names = [r.tool.split()[0] for r in results]
+        print(f"{'defect (episode)':<34} " + " ".join(f"{n:>16}" for n in names))
+        for d in defects:
+            where = f"{d.name} ({d.episode if d.episode is not None else 'dataset'})"
+            print(f"{where:<34} " + " ".join(f"{('found' if d.name in detections[r.tool] else '-'):>16}"
+                                            for r in results))
+        if fastest:
+            ours = results[0]
+            print(f"\nfastest peer: {fastest.tool} ({fastest.wall_s:.2f} s); demogate-audit {ours.wall_s:.2f} s: "
+                  f"{fastest.wall_s / ours.wall_s:.2f}x its frames/s")
+        print("\nreproduce: bash benchmarks/peers/setup.sh && "
+              f"python benchmarks/audit_vs_peers.py --frames {args.frames} --repeat {args.repeat}")
+        for r in results:
+            print(f"  {r.tool}: {shlex.join(r.command)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

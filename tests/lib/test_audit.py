@@ -1,0 +1,303 @@
+"""demogate.audit on LeRobot v3 datasets written by LeRobot itself: every detector fires on its defect and
+stays quiet on clean data; broken files get findings naming them; the audited files never change."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from demogate.audit import Severity, audit
+from demogate.audit.checks import (
+    AuditContext,
+    check_action_state,
+    check_duplicates,
+    check_joint_units,
+    check_timestamps,
+)
+from demogate.audit.cli import EXIT_CLEAN, EXIT_FINDINGS, EXIT_UNUSABLE, main
+from demogate.audit.dataset import AuditDataset, Episode, load
+from demogate.audit.robot import robot_limits
+from demogate.io import sha256_file
+from tests.fixtures.lerobot_defects import (
+    PANDA_HOME,
+    episode_column,
+    restrict_stats_to_episodes,
+    rewrite_column,
+    truncate_video_at,
+    video_file,
+    write_defective_panda,
+    write_panda_dataset,
+)
+from tests.fixtures.make_foreign_lerobot import write_foreign_lerobot
+
+REPO = Path(__file__).resolve().parents[2]
+NUMERIC = ["observation.state", "observation.velocity", "action"]
+CLEAN_FRAMES = 60
+
+
+def _hashes(root: Path) -> dict[str, str]:
+    return {p.relative_to(root).as_posix(): sha256_file(p) for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def _ids(report, episode=None) -> set[str]:
+    return {f.check for f in report.findings if episode is None or f.episode == episode}
+
+
+@pytest.fixture(scope="module")
+def panda_clean(tmp_path_factory) -> Path:
+    """6 clean Panda episodes, train 0..3 / test 4..5, stats.json over the train split only."""
+    root = tmp_path_factory.mktemp("audit") / "panda_clean"
+    write_panda_dataset(root, episodes=6, frames=CLEAN_FRAMES, splits={"train": "0:4", "test": "4:6"})
+    restrict_stats_to_episodes(root, [0, 1, 2, 3], NUMERIC)
+    return root
+
+
+@pytest.fixture
+def panda_copy(panda_clean, tmp_path) -> Path:
+    dest = tmp_path / "dataset"
+    shutil.copytree(panda_clean, dest)
+    return dest
+
+
+@pytest.fixture(scope="module")
+def panda_defective(tmp_path_factory):
+    root = tmp_path_factory.mktemp("audit") / "panda_defective"
+    defects = write_defective_panda(root, frames=60)
+    return root, defects
+
+
+def test_clean_dataset_has_no_findings_and_every_check_applies(panda_clean):
+    before = _hashes(panda_clean)
+    report = audit(panda_clean, robot_limits("panda"))
+    assert report.findings == [], [f.to_dict() for f in report.findings]
+    assert {"joint_units", "stats", "duplicates", "videos", "action_state", "timestamps"} <= set(report.ran)
+    assert report.episodes == 6 and report.frames == 6 * CLEAN_FRAMES
+    assert _hashes(panda_clean) == before
+
+
+def test_the_foreign_so100_dataset_is_clean_too(tmp_path):
+    write_foreign_lerobot(tmp_path / "so100", episodes=3, frames=20)
+    report = audit(tmp_path / "so100")
+    assert report.findings == []
+    assert {s.check for s in report.skipped} == {"joint_units", "episode_lengths"}
+
+
+# Each injected defect, the finding that must name it, and the episode it must name (None: dataset level).
+EXPECTED = {
+    "non_finite": ("values.non_finite", 1),
+    "frozen": ("values.frozen", 3),
+    "teleport": ("motion.spike", 4),
+    "sign_flip": ("action.sign_flip", 5),
+    "permuted": ("action.permuted", 6),
+    "degrees": ("units.degrees_for_radians", 7),
+    "drop": ("time.dropped_frames", 8),
+    "clock_jump": ("time.clock_jump", 9),
+    "task_index": ("tasks.unknown_index", 10),
+    "duplicate_across_splits": ("splits.duplicate_across", 13),
+    "video_truncated": ("video.frame_count", 15),
+    "stats_leak": ("stats.heldout_leak", None),
+}
+
+
+def test_every_injected_defect_is_found_where_it_was_planted_and_nothing_else(panda_defective):
+    root, defects = panda_defective
+    before = _hashes(root)
+    report = audit(root, robot_limits("panda"))
+    assert {d.name for d in defects} == set(EXPECTED)
+    for defect in defects:
+        check, episode = EXPECTED[defect.name]
+        assert any(f.check == check and f.episode == episode for f in report.findings), defect
+    expected = {EXPECTED[d.name] for d in defects}
+    unexpected = [f.to_dict() for f in report.findings if (f.check, f.episode) not in expected]
+    assert unexpected == []
+    # A drop and a clock jump are told apart, not both called gaps.
+    assert "time.clock_jump" not in _ids(report, 8) and "time.dropped_frames" not in _ids(report, 9)
+    leak = next(f for f in report.findings if f.check == "stats.heldout_leak")
+    assert leak.evidence["held_out"] == [12, 13, 14, 15] and leak.file == "meta/stats.json"
+    assert _hashes(root) == before
+
+
+def test_stats_over_all_episodes_leak_only_when_episodes_are_held_out(panda_clean, tmp_path):
+    root = tmp_path / "leaky"
+    shutil.copytree(panda_clean, root)
+    restrict_stats_to_episodes(root, list(range(6)), NUMERIC)  # what LeRobot's writer stores
+    assert "stats.heldout_leak" in _ids(audit(root))
+    info = json.loads((root / "meta/info.json").read_text())
+    info["splits"] = {"train": "0:6"}
+    (root / "meta/info.json").write_text(json.dumps(info))
+    assert not {"stats.heldout_leak", "stats.stale"} & _ids(audit(root))
+
+
+def test_stats_matching_no_split_are_stale(panda_copy):
+    restrict_stats_to_episodes(panda_copy, [0], ["action"])
+    stale = [f for f in audit(panda_copy).findings if f.check == "stats.stale"]
+    assert len(stale) == 1 and stale[0].evidence["features"] == ["action"]
+
+
+def test_duplicate_within_a_split_is_a_warning_and_an_overlapping_split_an_error(panda_copy):
+    rewrite_column(panda_copy, 1, "observation.state", episode_column(panda_copy, 0, "observation.state"))
+    rewrite_column(panda_copy, 1, "observation.velocity", episode_column(panda_copy, 0, "observation.velocity"))
+    rewrite_column(panda_copy, 1, "action", episode_column(panda_copy, 0, "action"))
+    info = json.loads((panda_copy / "meta/info.json").read_text())
+    info["splits"] = {"train": "0:4", "test": "3:6"}
+    (panda_copy / "meta/info.json").write_text(json.dumps(info))
+    findings = check_duplicates(load(panda_copy, decode_videos=False), AuditContext())
+    dup = [f for f in findings if f.check == "episodes.duplicate"]
+    assert len(dup) == 1 and dup[0].severity == Severity.WARNING and dup[0].evidence["episodes"] == [0, 1]
+    assert [(f.check, f.episode) for f in findings if f.severity == Severity.ERROR] == [("splits.overlap", 3)]
+
+
+def test_degrees_sign_and_overrun_against_the_ur5e_and_panda_models(panda_copy):
+    state = episode_column(panda_copy, 2, "observation.state").copy()
+    state[:, 3] = -state[:, 3]  # Panda joint4 lives in [-3.07, -0.07]: negated it is outside, flipped back inside
+    rewrite_column(panda_copy, 2, "observation.state", state)
+    state = episode_column(panda_copy, 3, "observation.state").copy()
+    state[:, 1] += 2.2  # joint2 past its 1.76 rad stop, neither degrees nor a sign error
+    rewrite_column(panda_copy, 3, "observation.state", state)
+    ds = load(panda_copy, decode_videos=False)
+    found = {(f.check, f.episode) for f in check_joint_units(ds, AuditContext(robot_limits("panda")))}
+    assert found == {("units.sign_flip", 2), ("units.outside_joint_limits", 3)}
+    # The UR5e's joints span +-2 pi (elbow +-pi): the same values fit it, so the robot model decides.
+    assert check_joint_units(ds, AuditContext(robot_limits("ur5e"))) == []
+    with pytest.raises(Exception, match="no robot model"):
+        check_joint_units(ds, AuditContext())
+
+
+def _episode(t: np.ndarray, state: np.ndarray, action: np.ndarray | None = None) -> AuditDataset:
+    """An in-memory dataset of one episode, for the time checks' arithmetic on exact timestamps."""
+    ds = AuditDataset(root=Path("/nonexistent"), info={"fps": 10, "features": {
+        "observation.state": {"dtype": "float32", "shape": [state.shape[1]]}}})
+    features = {"observation.state": state}
+    if action is not None:
+        ds.info["features"]["action"] = {"dtype": "float32", "shape": [action.shape[1]]}
+        features["action"] = action
+    n = len(t)
+    ds.episodes[0] = Episode(index=0, data_file="data/chunk-000/file-000.parquet", frame_index=np.arange(n),
+                             global_index=np.arange(n), timestamp=t, task_index=np.zeros(n, int),
+                             features=features)
+    return ds
+
+
+def test_a_drop_moves_the_robot_the_gap_s_worth_a_clock_jump_only_one_period():
+    true_t = np.arange(40) / 10.0
+    state = np.stack([np.sin(true_t), np.cos(0.5 * true_t)], axis=1)
+    kept = np.r_[0:20, 24:40]  # four frames lost
+    drop = check_timestamps(_episode(true_t[kept], state[kept]), AuditContext())
+    assert [(f.check, f.evidence["gaps"][0]["frame"]) for f in drop] == [("time.dropped_frames", 20)]
+    assert drop[0].evidence["gaps"][0]["gap_periods"] == 5.0
+    jumped = true_t.copy()
+    jumped[20:] += 2.0
+    jump = check_timestamps(_episode(jumped, state), AuditContext())
+    assert [f.check for f in jump] == ["time.clock_jump"]
+    assert jump[0].evidence["jumps"][0]["motion_periods"] < 1.5
+    backwards = true_t.copy()
+    backwards[10] = backwards[8]
+    assert "time.non_monotonic" in {f.check for f in check_timestamps(_episode(backwards, state), AuditContext())}
+    slow = check_timestamps(_episode(true_t * 1.25, state), AuditContext())
+    assert [f.check for f in slow] == ["time.period"]
+    assert check_timestamps(_episode(true_t, state), AuditContext()) == []
+
+
+def test_sign_flip_and_permutation_are_told_apart_and_a_faithful_action_is_quiet():
+    t = np.arange(120) / 10.0
+    state = np.stack([np.sin(0.9 * t + k) * (0.5 + 0.1 * k) for k in range(4)], axis=1) + PANDA_HOME[:4]
+    action = np.roll(state, -2, axis=0)
+    action[-2:] = state[-1]
+    assert check_action_state(_episode(t, state, action), AuditContext()) == []
+    flipped = action.copy()
+    flipped[:, 2] *= -1
+    found = check_action_state(_episode(t, state, flipped), AuditContext())
+    assert [(f.check, f.evidence["dims"]) for f in found] == [("action.sign_flip", [2])]
+    swapped = action[:, [0, 3, 2, 1]]
+    found = check_action_state(_episode(t, state, swapped), AuditContext())
+    assert [(f.check, f.evidence["action_to_state"]) for f in found] == [("action.permuted", {"1": 3, "3": 1})]
+
+
+def test_frame_index_and_global_index_breaks(panda_copy):
+    frame_index = episode_column(panda_copy, 2, "frame_index").copy()
+    frame_index[30:] += 1
+    rewrite_column(panda_copy, 2, "frame_index", frame_index)
+    index = episode_column(panda_copy, 4, "index").copy()
+    index[10] = index[9]
+    rewrite_column(panda_copy, 4, "index", index)
+    found = {(f.check, f.episode) for f in audit(panda_copy).findings}
+    assert {("index.frame_index", 2), ("index.global_index", 4)} <= found
+
+
+def test_unreadable_parquet_missing_meta_and_truncated_video_are_findings_naming_the_file(panda_copy):
+    data = next((panda_copy / "data").glob("*/*.parquet"))
+    data.write_bytes(data.read_bytes()[: data.stat().st_size // 2])
+    (panda_copy / "meta/tasks.parquet").unlink()
+    truncate_video_at(panda_copy, 2 * CLEAN_FRAMES + 5)
+    before = _hashes(panda_copy)
+    report = audit(panda_copy)
+    by_check = {f.check: f for f in report.findings}
+    assert by_check["structure.parquet_unreadable"].file == data.relative_to(panda_copy).as_posix()
+    assert by_check["structure.meta_missing"].file == "meta/tasks.parquet"
+    skipped = {s.check: s.reason for s in report.skipped}
+    assert skipped["timestamps"] == skipped["tasks"] == "no episode rows could be read from data/"
+    # With the rows unreadable, meta/episodes lengths still expose the truncated mp4.
+    short = [f for f in report.findings if f.check == "video.frame_count"]
+    assert [f.episode for f in short] == [2, 3, 4, 5] and short[0].file == video_file(panda_copy).relative_to(
+        panda_copy).as_posix()
+    assert _hashes(panda_copy) == before
+
+
+def test_truncated_video_names_the_file_and_each_short_episode(panda_copy):
+    file = truncate_video_at(panda_copy, 3 * CLEAN_FRAMES + 10)
+    found = [f for f in audit(panda_copy).findings if f.check == "video.frame_count"]
+    rel = file.relative_to(panda_copy).as_posix()
+    assert [f.episode for f in found] == [3, 4, 5] and all(f.file == rel for f in found)
+    assert found[0].evidence["video_frames"] == 10 and found[0].evidence["parquet_rows"] == CLEAN_FRAMES
+
+
+def test_schema_dtype_and_ledger_against_info_json(panda_copy):
+    info_file = panda_copy / "meta/info.json"
+    info = json.loads(info_file.read_text())
+    info["features"]["action"]["dtype"] = "int64"
+    info["features"]["observation.velocity"]["shape"] = [9]
+    info["features"]["observation.effort"] = {"dtype": "float32", "shape": [7], "names": None}
+    info["total_frames"] += 1
+    info_file.write_text(json.dumps(info))
+    found = {(f.check, f.feature) for f in audit(panda_copy).findings}
+    assert {("schema.dtype", "action"), ("schema.shape", "observation.velocity"),
+            ("schema.column_missing", "observation.effort"), ("episodes.ledger", "total_frames")} <= found
+
+
+def test_cli_exit_codes_reports_and_refusal_to_write_inside_the_dataset(panda_clean, panda_defective, tmp_path):
+    out_json, out_md = tmp_path / "r.json", tmp_path / "r.md"
+    assert main([str(panda_clean), "--robot", "panda", "--json", str(out_json), "--md", str(out_md)]) == EXIT_CLEAN
+    assert json.loads(out_json.read_text())["findings"] == [] and "No findings." in out_md.read_text()
+    root, _ = panda_defective
+    before = _hashes(root)
+    assert main([str(root), "--json", str(out_json), "--md", str(out_md)]) == EXIT_FINDINGS
+    report = json.loads(out_json.read_text())
+    assert report["robot"] == "panda"  # from info.json robot_type
+    assert {"check", "severity", "episode", "file", "feature", "message", "evidence"} <= set(report["findings"][0])
+    assert "| error | stats.heldout_leak |" in out_md.read_text()
+    assert main([str(root), "--json", str(root / "meta/audit.json")]) == EXIT_UNUSABLE
+    assert main([str(tmp_path / "nowhere")]) == EXIT_UNUSABLE
+    assert _hashes(root) == before
+
+
+def test_warning_gate_and_an_unusable_dataset_through_the_console_entry_point(panda_copy, tmp_path):
+    # Frozen action is a warning: it passes the default gate and fails --fail-on warning.
+    action = episode_column(panda_copy, 1, "action").copy()
+    action[10:] = action[10]
+    rewrite_column(panda_copy, 1, "action", action)
+    restrict_stats_to_episodes(panda_copy, [0, 1, 2, 3], NUMERIC)
+    args = [str(panda_copy), "--robot", "panda", "--json", str(tmp_path / "r.json"), "--md", str(tmp_path / "r.md")]
+    assert main(args) == EXIT_CLEAN
+    assert main(args + ["--fail-on", "warning"]) == EXIT_FINDINGS
+    (panda_copy / "meta/info.json").write_text("{not json")
+    proc = subprocess.run([sys.executable, "-m", "demogate.audit", str(panda_copy)], capture_output=True, text=True,
+                          cwd=REPO)
+    assert proc.returncode == EXIT_UNUSABLE and "Traceback" not in proc.stderr
+    assert "meta/info.json" in proc.stderr and "not valid JSON" in proc.stderr
+    assert video_file(panda_copy).is_file()
