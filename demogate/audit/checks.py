@@ -39,6 +39,8 @@ LOCAL_STEPS = 4
 # An episode's longest run of identical rows, as a fraction of its frames, above which it is frozen.
 FROZEN_FRACTION = 0.5
 MIN_FRAMES_FOR_MOTION = 8
+# Fraction of all frames at a dimension's extreme value above which it looks clipped.
+SATURATED_FRACTION = 0.2
 # A step is a spike when it exceeds both the median step times this and the median + this many robust sigmas.
 SPIKE_FACTOR = 8.0
 SPIKE_SIGMAS = 10.0
@@ -47,6 +49,8 @@ SPIKE_SIGMAS = 10.0
 SIGN_FLIP_CORRELATION = 0.5
 PERMUTATION_RESIDUAL_RATIO = 0.25
 MAX_RESPONSE_LAG = 5
+# Action vs state spread per channel: beyond this factor either way the two are not in the same units.
+SCALE_RATIO = 5.0
 # Slack around the robot model's joint limits (rad), so a joint resting on its stop is not a finding.
 JOINT_LIMIT_MARGIN = 0.05
 # stats.json vs recomputed statistics: allowed difference as a fraction of the feature's range.
@@ -271,6 +275,12 @@ def check_timestamps(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
                                         **where))
         gaps = np.flatnonzero(dt >= GAP_PERIODS * period)
         if not len(gaps):
+            drift = float(np.max(np.abs((t - t[0]) - np.arange(len(t)) * period)))
+            if not len(backwards) and drift > 0.5 * period and not any(
+                    f.check == "time.period" and f.episode == ep for f in findings):
+                findings.append(Finding("time.drift", Severity.WARNING, f"timestamps drift {drift * 1e3:.1f} ms off "
+                                        "the 1/fps grid by the end: video frames looked up by timestamp go astray",
+                                        evidence={"max_drift_s": drift}, **where))
             continue
         motion = rows.features.get(motion_key) if motion_key else None
         norms = _step_norms(motion) if motion is not None and np.all(np.isfinite(motion)) else None
@@ -357,6 +367,14 @@ def check_frozen(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
         values = np.concatenate([e.features[key] for e in episodes])
         with np.errstate(invalid="ignore"):
             dead = np.flatnonzero(np.nanmax(values, axis=0) == np.nanmin(values, axis=0))
+        live = np.setdiff1d(np.arange(values.shape[1]), dead)
+        with np.errstate(invalid="ignore"):
+            at_bound = np.maximum((values == np.nanmax(values, axis=0)).mean(0), (values == np.nanmin(values, axis=0)).mean(0))
+        pinned = [int(j) for j in live if at_bound[j] >= SATURATED_FRACTION]
+        if pinned:
+            findings.append(Finding("values.saturated", Severity.WARNING, f"dimension(s) {pinned} sit on their "
+                                    f"extreme value in >= {SATURATED_FRACTION:.0%} of frames (clipped?)", feature=key,
+                                    evidence={"dims": pinned, "fraction": [round(float(at_bound[j]), 3) for j in pinned]}))
         if len(dead):
             findings.append(Finding("values.dead_dimension", Severity.WARNING, f"dimension(s) {dead.tolist()} hold "
                                     "one constant value in every episode", feature=key,
@@ -461,6 +479,15 @@ def check_action_state(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
             elif k != i and abs(corr[i, k]) > SIGN_FLIP_CORRELATION and \
                     1 - corr[i, k] ** 2 < PERMUTATION_RESIDUAL_RATIO * (1 - own[i] ** 2):
                 swapped[i] = k
+        # Over the rows where the action changes: a frozen stretch says nothing about its units.
+        live = np.r_[True, np.any(np.diff(action, axis=0) != 0, axis=1)]
+        scale = np.std(action[live], axis=0) / (np.std(state[live], axis=0) + 1e-12)
+        mismatched = [int(i) for i in np.flatnonzero(moving & ((scale > SCALE_RATIO) | (scale < 1 / SCALE_RATIO)))]
+        if mismatched:
+            findings.append(Finding("action.scale_mismatch", Severity.ERROR, f"action dim(s) {mismatched} move "
+                                    "on another scale than their state (units differ?)",
+                                    evidence={"dims": mismatched,
+                                              "std_ratio": [round(float(scale[i]), 3) for i in mismatched]}, **where))
         if swapped:
             findings.append(Finding("action.permuted", Severity.ERROR, "action channel(s) follow another state "
                                     f"dimension: {', '.join(f'{i}->{k}' for i, k in swapped.items())}",
@@ -730,6 +757,10 @@ def check_videos(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
         t = video.frame_times
         count = int(np.count_nonzero((t >= seg.t_from - tolerance) & (t < seg.t_to - tolerance)))
         where = dict(file=seg.file, episode=seg.episode, feature=seg.key)
+        if fps and abs(seg.t_from * fps - round(seg.t_from * fps)) > 0.1:
+            findings.append(Finding("video.off_grid", Severity.WARNING, f"episode starts at {seg.t_from:.4f} s in "
+                                    "the file, off the 1/fps grid: frames looked up by timestamp are ambiguous",
+                                    **where))
         if count != length:
             findings.append(Finding("video.frame_count", Severity.ERROR, f"{count} video frame(s) in "
                                     f"[{seg.t_from:.3f}, {seg.t_to:.3f}) s, {length} {counted}",

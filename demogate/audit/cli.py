@@ -25,6 +25,8 @@ def _parser() -> argparse.ArgumentParser:
                    "against (default: info.json robot_type when it names one of these)")
     p.add_argument("--json", type=Path, help="write the JSON report here (default: stdout)")
     p.add_argument("--md", type=Path, help="write the Markdown report here (default: stdout)")
+    p.add_argument("--decode-video", action="store_true",
+                   help="decode every video frame (default: demux packets only, enough for frame counts)")
     p.add_argument("--fail-on", default="error", choices=["error", "warning"],
                    help="lowest severity that makes the exit code 1")
     return p
@@ -56,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
         except (InputError, AttributeError):
             declared = None
         robot_name = declared if declared in ROBOT_NAMES else None
-    report = audit(root, robot_limits(robot_name) if robot_name else None)
+    report = audit(root, robot_limits(robot_name) if robot_name else None, decode_videos=args.decode_video)
     json_text, md_text = to_json(report), to_markdown(report)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -259,6 +259,9 @@ def _vectors(column: pa.ChunkedArray) -> np.ndarray | None:
 def _read_data(ds: AuditDataset) -> None:
     files = sorted((ds.root / "data").glob("*/*.parquet"))
     ds.data_files = [ds.rel(f) for f in files]
+    for stray in sorted(p for p in (ds.root / "data").rglob("*") if p.is_file() and p.suffix != ".parquet"):
+        ds.note("structure.stray_file", stray, "not a Parquet file: LeRobot's loader globs data/ and would try it",
+                severity=Severity.WARNING)
     if not files:
         ds.note("structure.data_missing", ds.root / "data", "no data files (data/chunk-*/file-*.parquet)")
         return
@@ -318,8 +321,13 @@ def _video_segments(ds: AuditDataset) -> None:
                                             t_to=float(meta[cols[3]])))
 
 
-def decode_video(root: Path, rel: str) -> VideoFile:
-    """Every decodable frame's time in one mp4; a truncated or corrupt file keeps the frames before the damage."""
+def read_video_times(root: Path, rel: str, decode: bool = False) -> VideoFile:
+    """Presentation time of every frame in one mp4, and why reading stopped early, if it did.
+
+    By default the packets are only demuxed: a truncated or cut file loses its packets, which is what the
+    per-episode frame count needs, at a tenth of the cost of decoding. ``decode`` decodes every frame, which
+    also catches corrupt payloads inside an intact container.
+    """
     times: list[float] = []
     fps = size = None
     try:
@@ -327,28 +335,34 @@ def decode_video(root: Path, rel: str) -> VideoFile:
             if not container.streams.video:
                 return VideoFile(rel, np.empty(0), "no video stream", None, None)
             stream = container.streams.video[0]
-            stream.thread_type = "AUTO"
             fps = float(stream.average_rate) if stream.average_rate else None
             size = (stream.codec_context.height, stream.codec_context.width)
-            for frame in container.decode(stream):
-                if frame.pts is not None:
-                    times.append(float(frame.pts * stream.time_base))
+            base = float(stream.time_base)
+            if decode:
+                stream.thread_type = "AUTO"
+                for frame in container.decode(stream):  # a loop, so the frames before a failure are kept
+                    if frame.pts is not None:
+                        times.append(frame.pts * base)
+            else:
+                for packet in container.demux(stream):
+                    if packet.pts is not None and packet.size:
+                        times.append(packet.pts * base)
     except (av.FFmpegError, OSError, ValueError) as exc:
-        return VideoFile(rel, np.asarray(times), f"decoding stopped after {len(times)} frames ({exc})", fps, size)
+        return VideoFile(rel, np.asarray(times), f"reading stopped after {len(times)} frames ({exc})", fps, size)
     return VideoFile(rel, np.asarray(times), None, fps, size)
 
 
-def _decode_videos(ds: AuditDataset) -> None:
+def _read_videos(ds: AuditDataset, decode: bool) -> None:
     for rel in sorted({s.file for s in ds.segments}):
         if not (ds.root / rel).is_file():
             ds.note("video.missing", ds.root / rel, "video file missing",
                     feature=next(s.key for s in ds.segments if s.file == rel),
                     evidence={"episodes": sorted(s.episode for s in ds.segments if s.file == rel)})
             continue
-        ds.videos[rel] = decode_video(ds.root, rel)
+        ds.videos[rel] = read_video_times(ds.root, rel, decode)
 
 
-def load(root: str | Path, decode_videos: bool = True) -> AuditDataset:
+def load(root: str | Path, read_videos: bool = True, decode_videos: bool = False) -> AuditDataset:
     """Everything readable under ``root``; what is not readable is in ``findings``."""
     ds = AuditDataset(root=Path(root))
     _read_info(ds)
@@ -359,8 +373,8 @@ def load(root: str | Path, decode_videos: bool = True) -> AuditDataset:
     _read_episode_meta(ds)
     _read_data(ds)
     _video_segments(ds)
-    if decode_videos:
-        _decode_videos(ds)
+    if read_videos:
+        _read_videos(ds, decode_videos)
     return ds
 
 

@@ -51,10 +51,14 @@ def run_checks(ds: AuditDataset, ctx: AuditContext) -> tuple[list[Finding], list
     return findings, ran, skipped
 
 
-def audit(root: str | Path, robot: RobotLimits | None = None) -> AuditReport:
-    """Read the dataset at ``root`` (never writing to it) and run every applicable check."""
+def audit(root: str | Path, robot: RobotLimits | None = None, decode_videos: bool = False) -> AuditReport:
+    """Read the dataset at ``root`` (never writing to it) and run every applicable check.
+
+    ``decode_videos`` decodes every video frame instead of only demuxing the packets (slower; also finds
+    corrupt frame payloads).
+    """
     start = time.perf_counter()
-    ds = load(root)
+    ds = load(root, decode_videos=decode_videos)
     findings, ran, skipped = run_checks(ds, AuditContext(robot=robot))
     counts = {s.name.lower(): sum(f.severity == s for f in findings) for s in Severity}
     return AuditReport(dataset=str(root), robot=robot.name if robot else None, findings=findings, ran=ran,

@@ -19,9 +19,10 @@ from demogate.audit.checks import (
     check_duplicates,
     check_joint_units,
     check_timestamps,
+    check_videos,
 )
 from demogate.audit.cli import EXIT_CLEAN, EXIT_FINDINGS, EXIT_UNUSABLE, main
-from demogate.audit.dataset import AuditDataset, Episode, load
+from demogate.audit.dataset import AuditDataset, Episode, VideoFile, VideoSegment, load
 from demogate.audit.robot import robot_limits
 from demogate.io import sha256_file
 from tests.fixtures.lerobot_defects import (
@@ -113,7 +114,8 @@ def test_every_injected_defect_is_found_where_it_was_planted_and_nothing_else(pa
     for defect in defects:
         check, episode = EXPECTED[defect.name]
         assert any(f.check == check and f.episode == episode for f in report.findings), defect
-    expected = {EXPECTED[d.name] for d in defects}
+    # State in degrees against actions in radians is also a units mismatch between the two.
+    expected = {EXPECTED[d.name] for d in defects} | {("action.scale_mismatch", 7)}
     unexpected = [f.to_dict() for f in report.findings if (f.check, f.episode) not in expected]
     assert unexpected == []
     # A drop and a clock jump are told apart, not both called gaps.
@@ -147,7 +149,7 @@ def test_duplicate_within_a_split_is_a_warning_and_an_overlapping_split_an_error
     info = json.loads((panda_copy / "meta/info.json").read_text())
     info["splits"] = {"train": "0:4", "test": "3:6"}
     (panda_copy / "meta/info.json").write_text(json.dumps(info))
-    findings = check_duplicates(load(panda_copy, decode_videos=False), AuditContext())
+    findings = check_duplicates(load(panda_copy, read_videos=False), AuditContext())
     dup = [f for f in findings if f.check == "episodes.duplicate"]
     assert len(dup) == 1 and dup[0].severity == Severity.WARNING and dup[0].evidence["episodes"] == [0, 1]
     assert [(f.check, f.episode) for f in findings if f.severity == Severity.ERROR] == [("splits.overlap", 3)]
@@ -160,7 +162,7 @@ def test_degrees_sign_and_overrun_against_the_ur5e_and_panda_models(panda_copy):
     state = episode_column(panda_copy, 3, "observation.state").copy()
     state[:, 1] += 2.2  # joint2 past its 1.76 rad stop, neither degrees nor a sign error
     rewrite_column(panda_copy, 3, "observation.state", state)
-    ds = load(panda_copy, decode_videos=False)
+    ds = load(panda_copy, read_videos=False)
     found = {(f.check, f.episode) for f in check_joint_units(ds, AuditContext(robot_limits("panda")))}
     assert found == {("units.sign_flip", 2), ("units.outside_joint_limits", 3)}
     # The UR5e's joints span +-2 pi (elbow +-pi): the same values fit it, so the robot model decides.
@@ -217,6 +219,42 @@ def test_sign_flip_and_permutation_are_told_apart_and_a_faithful_action_is_quiet
     swapped = action[:, [0, 3, 2, 1]]
     found = check_action_state(_episode(t, state, swapped), AuditContext())
     assert [(f.check, f.evidence["action_to_state"]) for f in found] == [("action.permuted", {"1": 3, "3": 1})]
+    in_degrees = action.copy()
+    in_degrees[:, 1] = np.rad2deg(in_degrees[:, 1])
+    found = check_action_state(_episode(t, state, in_degrees), AuditContext())
+    assert [(f.check, f.evidence["dims"]) for f in found] == [("action.scale_mismatch", [1])]
+
+
+def test_slow_drift_off_the_grid_without_any_gap():
+    t = np.arange(120) / 10.0 * 1.01  # 1 % slow: within the period tolerance, 0.12 s off by the end
+    state = np.stack([np.sin(t), np.cos(t)], axis=1)
+    found = check_timestamps(_episode(t, state), AuditContext())
+    assert [f.check for f in found] == ["time.drift"] and found[0].evidence["max_drift_s"] > 0.1
+
+
+def test_video_window_off_the_frame_grid():
+    ds = _episode(np.arange(20) / 10.0, np.zeros((20, 2)))
+    ds.info["features"]["cam"] = {"dtype": "video", "shape": [4, 4, 3], "names": ["height", "width", "channels"]}
+    ds.segments = [VideoSegment(key="cam", episode=0, file="videos/cam/file-000.mp4", t_from=0.05, t_to=2.05)]
+    ds.videos = {"videos/cam/file-000.mp4": VideoFile("videos/cam/file-000.mp4", 0.05 + np.arange(20) / 10.0,
+                                                      None, 10.0, (4, 4))}
+    assert [f.check for f in check_videos(ds, AuditContext())] == ["video.off_grid"]
+    ds.segments[0] = VideoSegment(key="cam", episode=0, file="videos/cam/file-000.mp4", t_from=0.0, t_to=2.0)
+    ds.videos["videos/cam/file-000.mp4"].frame_times[:] = np.arange(20) / 10.0
+    assert check_videos(ds, AuditContext()) == []
+
+
+def test_clipped_dimension_and_a_stray_file_in_data(panda_copy):
+    for ep in range(6):
+        state = episode_column(panda_copy, ep, "observation.state").copy()
+        state[:, 0] = np.clip(state[:, 0], -0.1, 0.1)
+        rewrite_column(panda_copy, ep, "observation.state", state)
+    (panda_copy / "data/chunk-000/notes.txt").write_text("exported by hand")
+    findings = audit(panda_copy).findings
+    saturated = [f for f in findings if f.check == "values.saturated"]
+    assert len(saturated) == 1 and saturated[0].evidence["dims"] == [0]
+    stray = [f for f in findings if f.check == "structure.stray_file"]
+    assert [f.file for f in stray] == ["data/chunk-000/notes.txt"] and stray[0].severity == Severity.WARNING
 
 
 def test_frame_index_and_global_index_breaks(panda_copy):
@@ -255,6 +293,23 @@ def test_truncated_video_names_the_file_and_each_short_episode(panda_copy):
     rel = file.relative_to(panda_copy).as_posix()
     assert [f.episode for f in found] == [3, 4, 5] and all(f.file == rel for f in found)
     assert found[0].evidence["video_frames"] == 10 and found[0].evidence["parquet_rows"] == CLEAN_FRAMES
+
+
+def test_a_corrupt_frame_payload_is_found_when_frames_are_decoded(panda_copy):
+    import av
+
+    file = video_file(panda_copy)
+    with av.open(str(file)) as container:
+        packets = [(p.pos, p.size) for p in container.demux(container.streams.video[0]) if p.size]
+    pos, size = packets[CLEAN_FRAMES + 25]  # inside episode 1, container index intact
+    data = bytearray(file.read_bytes())
+    data[pos:pos + size] = b"\xab" * size
+    file.write_bytes(bytes(data))
+    assert "video.undecodable" not in _ids(audit(panda_copy))  # packets all there: demuxing cannot tell
+    report = audit(panda_copy, decode_videos=True)
+    broken = [f for f in report.findings if f.check == "video.undecodable"]
+    assert len(broken) == 1 and broken[0].file == file.relative_to(panda_copy).as_posix()
+    assert broken[0].evidence["frames_decoded"] < 2 * CLEAN_FRAMES
 
 
 def test_schema_dtype_and_ledger_against_info_json(panda_copy):
