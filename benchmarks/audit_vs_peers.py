@@ -12,7 +12,7 @@ the defect's episode, or names no episode at all. A finding naming only defectiv
 no kind is a side effect of that defect and counted as neither. Everything else at warning level or above
 is a false finding, and so is a clock jump reported as dropped frames (no frame was lost).
 
-    python benchmarks/audit_vs_peers.py [--frames 300] [--repeat 3] [--keep DIR]
+    python benchmarks/audit_vs_peers.py [--frames 900] [--repeat 3] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -156,9 +156,10 @@ def run_tool(tool: str, command: list[str], root: Path, repeat: int, env: dict) 
 
 def tools(root: Path, out_dir: Path) -> dict[str, tuple[list[str], callable]]:
     ours_json = out_dir / "demogate-audit.json"
-    table = {"demogate-audit": ([sys.executable, "-m", "demogate.audit", str(root), "--robot", "panda",
-                                 "--json", str(ours_json), "--md", str(out_dir / "demogate-audit.md")],
-                                lambda stdout: parse_demogate(ours_json))}
+    ours = [sys.executable, "-m", "demogate.audit", str(root), "--robot", "panda", "--json", str(ours_json),
+            "--md", str(out_dir / "demogate-audit.md")]
+    table = {"demogate-audit": (ours, lambda stdout: parse_demogate(ours_json)),
+             "demogate-audit --decode-video": (ours + ["--decode-video"], lambda stdout: parse_demogate(ours_json))}
     if (PEER_BIN / "lerobot-doctor").exists():
         table["lerobot-doctor 0.2.0"] = ([str(PEER_BIN / "lerobot-doctor"), "check", str(root), "--json"],
                                          parse_doctor)
@@ -176,7 +177,7 @@ def tools(root: Path, out_dir: Path) -> dict[str, tuple[list[str], callable]]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--frames", type=int, default=300, help="frames per episode (16 episodes, 30 fps)")
+    parser.add_argument("--frames", type=int, default=900, help="frames per episode (16 episodes, 30 fps)")
     parser.add_argument("--repeat", type=int, default=3, help="runs per tool; the fastest counts")
     parser.add_argument("--keep", type=Path, help="build the dataset here and keep it (default: a temp dir)")
     args = parser.parse_args(argv)
@@ -199,10 +200,10 @@ def main(argv: list[str] | None = None) -> int:
             wall, code, stdout = run_tool(tool, command, root, args.repeat, env)
             unchanged = _hashes(root) == before
             results.append(ToolResult(tool, command, parse(stdout), wall, code, unchanged))
-        peers = [r for r in results if r.tool != "demogate-audit"]
+        peers = [r for r in results if not r.tool.startswith("demogate-audit")]
         fastest = min(peers, key=lambda r: r.wall_s) if peers else None
         print()
-        header = (f"{'tool':<26} {'defects found':>13} {'false':>6} {'side':>5} {'frames/s':>10} "
+        header = (f"{'tool':<30} {'defects found':>13} {'false':>6} {'side':>5} {'frames/s':>10} "
                   f"{'x fastest peer':>14} {'exit':>5} {'dataset unchanged':>18}")
         print(header)
         print("-" * len(header))
@@ -211,15 +212,17 @@ def main(argv: list[str] | None = None) -> int:
             found, false, side = score(r.findings, defects)
             detections[r.tool] = found
             ratio = f"{fastest.wall_s / r.wall_s:.2f}" if fastest else "n/a"
-            print(f"{r.tool:<26} {len(found):>6} of {len(defects):<4} {false:>6} {side:>5} "
+            print(f"{r.tool:<30} {len(found):>6} of {len(defects):<4} {false:>6} {side:>5} "
                   f"{frames / r.wall_s:>10.0f} {ratio:>14} {r.exit_code:>5} {str(r.unchanged):>18}")
         print()
-        names = [r.tool.split()[0] for r in results]
+        names = [r.tool.split()[0] + (" -d" if "--decode" in r.tool else "") for r in results]
         print(f"{'defect (episode)':<34} " + " ".join(f"{n:>16}" for n in names))
         for d in defects:
             where = f"{d.name} ({d.episode if d.episode is not None else 'dataset'})"
             print(f"{where:<34} " + " ".join(f"{('found' if d.name in detections[r.tool] else '-'):>16}"
                                             for r in results))
+        work = json.loads((out_dir / "demogate-audit.json").read_text())["seconds"]
+        print(f"\ndemogate-audit's own timer (last run, reading + checks, no interpreter start): {work:.2f} s")
         if fastest:
             ours = results[0]
             print(f"\nfastest peer: {fastest.tool} ({fastest.wall_s:.2f} s); demogate-audit {ours.wall_s:.2f} s: "

@@ -171,6 +171,16 @@ def test_degrees_sign_and_overrun_against_the_ur5e_and_panda_models(panda_copy):
         check_joint_units(ds, AuditContext())
 
 
+@pytest.mark.parametrize("robot", ["panda", "ur5e"])
+def test_robot_limits_are_the_simulated_cell_s(robot):
+    from demogate.sim.kinematics import ForwardKinematics
+
+    fk = ForwardKinematics(robot)
+    limits = robot_limits(robot)
+    assert limits.joint_names == fk.joint_names
+    np.testing.assert_allclose(np.stack([limits.lower, limits.upper], axis=1), fk.joint_limits)
+
+
 def _episode(t: np.ndarray, state: np.ndarray, action: np.ndarray | None = None) -> AuditDataset:
     """An in-memory dataset of one episode, for the time checks' arithmetic on exact timestamps."""
     ds = AuditDataset(root=Path("/nonexistent"), info={"fps": 10, "features": {
