@@ -17,6 +17,7 @@ from demogate.audit.dataset import (
     CAMERA_DTYPES,
     DTYPE_KINDS,
     INFO,
+    LEROBOT_V3,
     STATS,
     TASKS,
     AuditDataset,
@@ -27,6 +28,8 @@ from demogate.audit.findings import CheckNotApplicable, Finding, Severity
 
 STATE = "observation.state"
 ACTION = "action"
+# Set by a loader whose state is not joint positions (e.g. end-effector poses), so no joint-limit check runs.
+STATE_KIND_KEY = "demogate.state_kind"
 
 # A timestamp step is a gap when it spans more than this many periods; below it, it is jitter.
 GAP_PERIODS = 1.5
@@ -34,16 +37,17 @@ GAP_PERIODS = 1.5
 JITTER_FRACTION = 0.1
 # Median step vs 1/fps: a relative mismatch above this means the declared fps is wrong.
 PERIOD_TOLERANCE = 0.02
-# Neighbouring steps that set the local speed a gap step is compared with.
+# Neighbouring steps on each side that set the local velocity a gap step is compared with.
 LOCAL_STEPS = 4
+# A gap is classified only when its extra motion ((k - 1) velocities) exceeds this many times the scatter.
+GAP_SEPARATION = 3.0
 # An episode's longest run of identical rows, as a fraction of its frames, above which it is frozen.
 FROZEN_FRACTION = 0.5
 MIN_FRAMES_FOR_MOTION = 8
 # Fraction of all frames at a dimension's extreme value above which it looks clipped.
 SATURATED_FRACTION = 0.2
-# A step is a spike when it exceeds both the median step times this and the median + this many robust sigmas.
+# A step is a spike when it exceeds this many times both its neighbours' median step and the episode's.
 SPIKE_FACTOR = 8.0
-SPIKE_SIGMAS = 10.0
 # Action-vs-state response: a correlation below -this is a sign flip; a channel whose unexplained variance
 # against another state dimension is under this fraction of that against its own is a permutation.
 SIGN_FLIP_CORRELATION = 0.5
@@ -81,6 +85,12 @@ def _need_info(ds: AuditDataset) -> None:
         raise CheckNotApplicable(f"{INFO} could not be read")
 
 
+def _need_lerobot(ds: AuditDataset) -> None:
+    _need_info(ds)
+    if ds.format != LEROBOT_V3:
+        raise CheckNotApplicable(f"a {ds.format} source has no LeRobot metadata (meta/, index columns, mp4 files)")
+
+
 def _need_episodes(ds: AuditDataset) -> None:
     _need_info(ds)
     if not ds.episodes:
@@ -97,6 +107,7 @@ def _feature_episodes(ds: AuditDataset, key: str) -> list[Episode]:
 def check_schema(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
     """Data files vs info.json features: missing or undeclared columns, dtype and width."""
     _need_info(ds)
+    _need_lerobot(ds)
     if not ds.data_schemas:
         raise CheckNotApplicable("no data file could be read")
     findings = []
@@ -133,6 +144,7 @@ def check_schema(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
 def check_episode_ledger(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
     """meta/episodes and info.json totals vs the rows actually in data/."""
     _need_episodes(ds)
+    _need_lerobot(ds)
     if not ds.episode_meta:
         raise CheckNotApplicable("meta/episodes could not be read")
     findings = []
@@ -187,6 +199,7 @@ def check_episode_ledger(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
 def check_index_contiguity(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
     """frame_index is 0..n-1 in every episode; the global index runs on without gaps or repeats."""
     _need_episodes(ds)
+    _need_lerobot(ds)
     findings = []
     for ep, rows in sorted(ds.episodes.items()):
         if rows.frame_index is None:
@@ -218,15 +231,36 @@ def _motion_feature(ds: AuditDataset) -> str | None:
     return next((k for k in (STATE, ACTION) if k in numeric), None)
 
 
-def _step_norms(values: np.ndarray) -> np.ndarray:
-    return np.linalg.norm(np.diff(values, axis=0), axis=1)
+def _unit_steps(values: np.ndarray) -> np.ndarray | None:
+    """Steps per dimension in units of that dimension's median |step|, so mm, degrees and a gripper register
+    weigh alike; dimensions that mostly hold still (median |step| 0) are left out."""
+    steps = np.diff(values, axis=0)
+    scale = np.median(np.abs(steps), axis=0)
+    keep = scale > 0
+    return steps[:, keep] / scale[keep] if keep.any() else None
 
 
-def _local_step(norms: np.ndarray, i: int, exclude: set[int]) -> float:
-    """Median step magnitude around step ``i``, leaving out other gaps: the robot's speed there."""
-    lo, hi = max(0, i - LOCAL_STEPS), min(len(norms), i + LOCAL_STEPS + 1)
-    near = [norms[j] for j in range(lo, hi) if j != i and j not in exclude]
-    return float(np.median(near)) if near else float("nan")
+def classify_gap(steps: np.ndarray, i: int, periods: float, gaps: set[int]) -> tuple[str, float]:
+    """("drop" | "clock_jump" | "unclear", motion across step ``i`` in periods of the local velocity).
+
+    The local velocity is the mean of the neighbouring steps (other gaps left out). A drop of k periods moves
+    the robot ~k velocities across the gap, a clock jump ~one. When (k - 1) velocities are not clearly above
+    the neighbours' scatter (the robot is nearly still, or noisy), the two cannot be told apart.
+    """
+    before = [j for j in range(max(0, i - LOCAL_STEPS), i) if j not in gaps]
+    after = [j for j in range(i + 1, min(len(steps), i + LOCAL_STEPS + 1)) if j not in gaps]
+    if len(before) < 2 or len(after) < 2:  # a one-sided velocity is biased wherever the robot speeds up
+        return "unclear", float("nan")
+    near = steps[before + after]
+    velocity = near.mean(axis=0)
+    speed = float(np.linalg.norm(velocity))
+    scatter = float(np.sqrt(np.mean(np.sum((near - velocity) ** 2, axis=1))))
+    moved = float(steps[i] @ velocity / speed ** 2) if speed > 0 else float("nan")
+    if speed == 0 or (periods - 1) * speed < GAP_SEPARATION * scatter:
+        return "unclear", moved
+    one = np.linalg.norm(steps[i] - velocity)
+    many = np.linalg.norm(steps[i] - periods * velocity)
+    return ("drop" if many < one else "clock_jump"), moved
 
 
 def check_timestamps(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
@@ -283,23 +317,17 @@ def check_timestamps(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
                                         evidence={"max_drift_s": drift}, **where))
             continue
         motion = rows.features.get(motion_key) if motion_key else None
-        norms = _step_norms(motion) if motion is not None and np.all(np.isfinite(motion)) else None
+        steps = _unit_steps(motion) if motion is not None and np.all(np.isfinite(motion)) else None
         drops, jumps, unclassified = [], [], []
         for i in gaps.tolist():
             periods = float(dt[i] / period)
-            if norms is None:
-                unclassified.append({"frame": i + 1, "gap_periods": round(periods, 2)})
-                continue
-            local = _local_step(norms, i, set(gaps.tolist()))
-            ratio = float(norms[i] / local) if local > 0 else float("nan")
-            entry = {"frame": i + 1, "gap_periods": round(periods, 2), "motion_periods": round(ratio, 2)}
-            if not np.isfinite(ratio):
+            entry = {"frame": i + 1, "gap_periods": round(periods, 2)}
+            if steps is None:
                 unclassified.append(entry)
-            # Halfway (geometrically) between one period's motion and the gap's: nearer the gap is a drop.
-            elif ratio >= np.sqrt(periods):
-                drops.append(entry)
-            else:
-                jumps.append(entry)
+                continue
+            kind, moved = classify_gap(steps, i, periods, set(gaps.tolist()))
+            entry["motion_periods"] = round(moved, 2) if np.isfinite(moved) else None
+            {"drop": drops, "clock_jump": jumps, "unclear": unclassified}[kind].append(entry)
         if drops:
             lost = int(sum(round(d["gap_periods"]) - 1 for d in drops))
             findings.append(Finding("time.dropped_frames", Severity.ERROR, f"{len(drops)} gap(s), ~{lost} frame(s) "
@@ -312,8 +340,10 @@ def check_timestamps(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
                                     f"{jumps[0]['frame']})", evidence={"jumps": jumps, "motion_feature": motion_key},
                                     **where))
         if unclassified:
-            findings.append(Finding("time.gap", Severity.ERROR, f"{len(unclassified)} timestamp gap(s); no motion "
-                                    "feature to tell a drop from a clock jump", evidence={"gaps": unclassified},
+            findings.append(Finding("time.gap", Severity.ERROR, f"{len(unclassified)} timestamp gap(s) where the "
+                                    "motion cannot tell a drop from a clock jump (robot nearly still, or no motion "
+                                    f"feature; first at frame {unclassified[0]['frame']})",
+                                    evidence={"gaps": unclassified, "motion_feature": motion_key},
                                     **where))
     return findings
 
@@ -372,7 +402,8 @@ def check_frozen(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
             at_bound = np.maximum((values == np.nanmax(values, axis=0)).mean(0), (values == np.nanmin(values, axis=0)).mean(0))
         pinned = [int(j) for j in live if at_bound[j] >= SATURATED_FRACTION]
         if pinned:
-            findings.append(Finding("values.saturated", Severity.WARNING, f"dimension(s) {pinned} sit on their "
+            # A note, not a warning: holding a waypoint or a gripper end stop looks the same without limits.
+            findings.append(Finding("values.saturated", Severity.INFO, f"dimension(s) {pinned} sit on their "
                                     f"extreme value in >= {SATURATED_FRACTION:.0%} of frames (clipped?)", feature=key,
                                     evidence={"dims": pinned, "fraction": [round(float(at_bound[j]), 3) for j in pinned]}))
         if len(dead):
@@ -380,6 +411,14 @@ def check_frozen(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
                                     "one constant value in every episode", feature=key,
                                     evidence={"dims": dead.tolist()}))
     return findings
+
+
+def _neighbour_median(steps: np.ndarray) -> np.ndarray:
+    """Per step and dimension, the median of the LOCAL_STEPS steps on each side (the step itself left out)."""
+    padded = np.pad(steps, ((LOCAL_STEPS, LOCAL_STEPS), (0, 0)), mode="edge")
+    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * LOCAL_STEPS + 1, axis=0)
+    sides = np.concatenate([windows[..., :LOCAL_STEPS], windows[..., LOCAL_STEPS + 1:]], axis=-1)
+    return np.median(sides, axis=-1)
 
 
 def check_spikes(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
@@ -392,23 +431,25 @@ def check_spikes(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
             values = rows.features[key]
             if len(values) < MIN_FRAMES_FOR_MOTION or not np.all(np.isfinite(values)):
                 continue
-            norms = _step_norms(values)
+            steps = np.abs(np.diff(values, axis=0))
             if rows.timestamp is not None and fps and len(rows.timestamp) == len(values):
                 # Speed per period, so a genuine drop's long step is not called a spike.
-                periods = np.clip(np.diff(rows.timestamp) * fps, 1.0, None)
-                norms = norms / periods
-            median = float(np.median(norms))
-            sigma = 1.4826 * float(np.median(np.abs(norms - median)))
-            limit = max(SPIKE_FACTOR * median, median + SPIKE_SIGMAS * sigma)
-            if limit <= 0:
-                continue
-            spikes = np.flatnonzero(norms > limit)
-            if len(spikes):
-                findings.append(Finding("motion.spike", Severity.ERROR, f"{len(spikes)} step(s) beyond "
-                                        f"{limit:.4g} per frame (median step {median:.4g}); first into frame "
-                                        f"{spikes[0] + 1}", file=rows.data_file, episode=rows.index, feature=key,
-                                        evidence={"frames": (spikes + 1).tolist()[:20],
-                                                  "max_step": float(norms[spikes].max()), "median_step": median}))
+                steps = steps / np.clip(np.diff(rows.timestamp) * fps, 1.0, None)[:, None]
+            median = np.median(steps, axis=0)
+            # Against the neighbouring steps, not the episode's: a robot that rests, then moves, is not spiking.
+            limit = SPIKE_FACTOR * np.maximum(_neighbour_median(steps), median)
+            # Dimensions that mostly hold still (a gripper command) step legitimately: only moving ones count.
+            moving = median > 0
+            spiking = (steps > limit) & moving
+            frames = np.flatnonzero(spiking.any(axis=1))
+            if len(frames):
+                dims = np.flatnonzero(spiking.any(axis=0)).tolist()
+                worst = float((steps[spiking] / limit[spiking]).max())
+                findings.append(Finding("motion.spike", Severity.ERROR, f"{len(frames)} step(s) beyond {SPIKE_FACTOR:g}x "
+                                        f"the dimension's median step in dim(s) {dims}; first into frame "
+                                        f"{frames[0] + 1}", file=rows.data_file, episode=rows.index, feature=key,
+                                        evidence={"frames": (frames + 1).tolist()[:20], "dims": dims,
+                                                  "worst_step_over_limit": round(worst, 2)}))
     return findings
 
 
@@ -510,6 +551,8 @@ def check_joint_units(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
         raise CheckNotApplicable("no robot model: pass --robot panda|ur5e (info.json robot_type is not one)")
     if STATE not in ds.features or feature_width(ds.features[STATE]) < len(robot.joint_names):
         raise CheckNotApplicable(f"{STATE} is narrower than {robot.name}'s {len(robot.joint_names)} joints")
+    if (ds.info or {}).get(STATE_KIND_KEY, "joint_positions") != "joint_positions":
+        raise CheckNotApplicable(f"{STATE} holds {ds.info[STATE_KIND_KEY]}, not joint positions")
     n = len(robot.joint_names)
     lo, hi = robot.lower - JOINT_LIMIT_MARGIN, robot.upper + JOINT_LIMIT_MARGIN
 
@@ -590,6 +633,7 @@ def check_stats(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
     the held-out split too: the test set leaked into training.
     """
     _need_episodes(ds)
+    _need_lerobot(ds)
     if ds.stats is None:
         return [Finding("stats.missing", Severity.WARNING, "no usable meta/stats.json: a policy has no "
                         "normalisation statistics", file=STATS)]
@@ -651,6 +695,7 @@ def _quantile_order(stored: dict, key: str) -> list[Finding]:
 def check_episode_stats(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
     """Per-episode stats in meta/episodes vs that episode's rows (stale after an edit of the data)."""
     _need_episodes(ds)
+    _need_lerobot(ds)
     if not ds.episode_meta:
         raise CheckNotApplicable("meta/episodes could not be read")
     if not any(k.startswith("stats/") for m in ds.episode_meta.values() for k in m):
@@ -725,6 +770,7 @@ def check_videos(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
     truncated mp4 is still found.
     """
     _need_info(ds)
+    _need_lerobot(ds)
     if not ds.camera_keys("video"):
         raise CheckNotApplicable("no video features declared")
     if not ds.segments:
@@ -774,6 +820,7 @@ def check_videos(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
 def check_tasks(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
     """Every task_index row and every episode's task names resolve in meta/tasks.parquet."""
     _need_episodes(ds)
+    _need_lerobot(ds)
     if ds.tasks is None:
         raise CheckNotApplicable(f"{TASKS} could not be read")
     findings = []

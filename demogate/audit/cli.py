@@ -1,4 +1,4 @@
-"""``demogate-audit PATH``: audit a LeRobot v3 dataset nobody here wrote; the exit code gates CI.
+"""``demogate-audit PATH``: audit a LeRobot v3 dataset (or a seed-001 HDF5 directory); the exit code gates CI.
 
 Exit codes: 0 no finding at or above --fail-on, 1 findings at or above it, 2 unusable input (no such
 directory, no readable meta/info.json, or an output path inside the audited dataset).
@@ -20,7 +20,8 @@ EXIT_CLEAN, EXIT_FINDINGS, EXIT_UNUSABLE = 0, 1, 2
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="demogate-audit", description=__doc__.split("\n")[0])
-    p.add_argument("path", type=Path, help="LeRobot v3 dataset root (holds meta/info.json)")
+    p.add_argument("path", type=Path, help="LeRobot v3 dataset root (holds meta/info.json), or a directory of "
+                   "seed-001 HDF5 episodes")
     p.add_argument("--robot", choices=ROBOT_NAMES, help="robot model whose joint limits the state is checked "
                    "against (default: info.json robot_type when it names one of these)")
     p.add_argument("--json", type=Path, help="write the JSON report here (default: stdout)")

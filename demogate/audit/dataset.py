@@ -80,9 +80,13 @@ class VideoFile:
     size: tuple[int, int] | None  # (height, width)
 
 
+LEROBOT_V3 = "lerobot_v3"
+
+
 @dataclass
 class AuditDataset:
     root: Path
+    format: str = LEROBOT_V3
     info: dict[str, Any] | None = None
     stats: dict[str, Any] | None = None
     tasks: dict[int, str] | None = None

@@ -10,6 +10,7 @@ from typing import Any
 from demogate.audit.checks import CHECKS, AuditContext, RobotLimits
 from demogate.audit.dataset import INFO, AuditDataset, load
 from demogate.audit.findings import CheckNotApplicable, Finding, Severity, Skipped
+from demogate.audit.hdf5 import is_hdf5_directory, load_hdf5
 
 REPORT_VERSION = "demogate.audit/1"
 
@@ -45,6 +46,10 @@ def run_checks(ds: AuditDataset, ctx: AuditContext) -> tuple[list[Finding], list
             findings += check(ds, ctx)
         except CheckNotApplicable as exc:
             skipped.append(Skipped(name, str(exc)))
+        except (ValueError, TypeError, KeyError, IndexError, ArithmeticError) as exc:
+            # Input no check foresaw: one failed check is reported (and fails the gate), the others still run.
+            findings.append(Finding("audit.check_failed", Severity.ERROR, f"check {name} could not run on this "
+                                    f"dataset ({type(exc).__name__}: {exc})", feature=name))
         else:
             ran.append(name)
     findings.sort(key=lambda f: (-f.severity, f.episode if f.episode is not None else -1, f.check))
@@ -58,17 +63,20 @@ def audit(root: str | Path, robot: RobotLimits | None = None, decode_videos: boo
     corrupt frame payloads).
     """
     start = time.perf_counter()
-    ds = load(root, decode_videos=decode_videos)
+    hdf5 = is_hdf5_directory(Path(root))
+    ds = load_hdf5(root) if hdf5 else load(root, decode_videos=decode_videos)
     findings, ran, skipped = run_checks(ds, AuditContext(robot=robot))
     counts = {s.name.lower(): sum(f.severity == s for f in findings) for s in Severity}
     return AuditReport(dataset=str(root), robot=robot.name if robot else None, findings=findings, ran=ran,
                        skipped=skipped, episodes=len(ds.episodes),
                        frames=sum(e.length for e in ds.episodes.values()),
-                       seconds=time.perf_counter() - start, usable=ds.info is not None, counts=counts)
+                       seconds=time.perf_counter() - start, counts=counts,
+                       usable=ds.info is not None and (not hdf5 or bool(ds.episodes)))
 
 
 def unusable_reason(report: AuditReport) -> str | None:
     if report.usable:
         return None
-    first = next((f for f in report.findings if f.file and f.file.endswith(INFO)), None)
+    first = next((f for f in report.findings if f.file and f.file.endswith(INFO)), None) or next(
+        (f for f in report.findings if f.check.startswith("structure.")), None)
     return f"{first.file}: {first.message}" if first else f"{report.dataset}: not a LeRobot v3 dataset"

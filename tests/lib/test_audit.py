@@ -82,10 +82,13 @@ def test_clean_dataset_has_no_findings_and_every_check_applies(panda_clean):
     assert _hashes(panda_clean) == before
 
 
-def test_the_foreign_so100_dataset_is_clean_too(tmp_path):
+def test_the_foreign_so100_dataset_shows_only_its_action_wrap_around(tmp_path):
+    # Its writer leads the state by np.roll(state, -2): the last two actions wrap to the first states, a
+    # real discontinuity into frame 18 of every episode, and the only thing wrong with that dataset.
     write_foreign_lerobot(tmp_path / "so100", episodes=3, frames=20)
     report = audit(tmp_path / "so100")
-    assert report.findings == []
+    assert {(f.check, f.feature, f.evidence["frames"][0]) for f in report.findings} == {("motion.spike", "action", 18)}
+    assert sorted(f.episode for f in report.findings) == [0, 1, 2]
     assert {s.check for s in report.skipped} == {"joint_units", "episode_lengths"}
 
 
@@ -366,3 +369,54 @@ def test_warning_gate_and_an_unusable_dataset_through_the_console_entry_point(pa
     assert proc.returncode == EXIT_UNUSABLE and "Traceback" not in proc.stderr
     assert "meta/info.json" in proc.stderr and "not valid JSON" in proc.stderr
     assert video_file(panda_copy).is_file()
+
+
+# ------------------------------------------------------------------------------------------------ seed-001 HDF5
+
+
+def _seed_dir(root: Path, edits: dict[int, object] | None = None, drop_probability: float = 0.0) -> Path:
+    from tests.fixtures.make_seed001_hdf5 import write_seed001_episode
+
+    for i in range(3):
+        write_seed001_episode(root / f"episode_{i}.h5", edit=(edits or {}).get(i), seed=i, n_frames=90,
+                              drop_probability=drop_probability)
+    return root
+
+
+def test_hdf5_clean_directory_only_notes_its_held_orientation(tmp_path):
+    root = _seed_dir(tmp_path / "seed")
+    report = audit(root)
+    # The targets hold rx = 180, ry = 0 throughout: a constant action dimension (std 0 in normalisation).
+    gating = [f for f in report.findings if f.severity >= Severity.WARNING]
+    assert [(f.check, f.feature, f.evidence["dims"]) for f in gating] == [("values.dead_dimension", "action", [3, 4])]
+    # Waypoint dwells and gripper end stops sit on their extremes: a note only, never a warning.
+    assert {f.check for f in report.findings if f.severity == Severity.INFO} == {"values.saturated"}
+    assert {"timestamps", "action_state", "spikes", "duplicates"} <= set(report.ran)
+    assert "stats" in {s.check for s in report.skipped}
+
+
+def test_hdf5_drops_clock_jump_nan_and_a_broken_file(tmp_path):
+    def jump(arrays):
+        arrays["timestamps"] = arrays["timestamps"].copy()
+        arrays["timestamps"][30:] += 0.5  # mid-move (at frame 45 the pick dwells: nothing to tell by)
+
+    def nan(arrays):
+        arrays["observations/robot_current"] = arrays["observations/robot_current"].copy()
+        arrays["observations/robot_current"][30, 2] = np.nan
+
+    root = _seed_dir(tmp_path / "seed", {0: jump, 1: nan})
+    from tests.fixtures.make_seed001_hdf5 import write_seed001_episode
+
+    write_seed001_episode(root / "episode_3.h5", seed=3, n_frames=90, edit=lambda a: a.pop("actions/robot_target"))
+    write_seed001_episode(root / "episode_4.h5", seed=4, n_frames=90, drop_probability=0.06)
+    before = _hashes(root)
+    report = audit(root)
+    found = {(f.check, f.file) for f in report.findings}
+    assert ("time.clock_jump", "episode_0.h5") in found
+    assert ("values.non_finite", "episode_1.h5") in found
+    broken = [f for f in report.findings if f.check == "structure.hdf5_layout"]
+    assert [(f.file, f.feature) for f in broken] == [("episode_3.h5", "actions/robot_target")]
+    drops = [f for f in report.findings if f.file == "episode_4.h5" and f.check.startswith("time.")]
+    assert drops and {f.check for f in drops} <= {"time.dropped_frames", "time.gap"}  # frames lost, never a jump
+    assert _hashes(root) == before
+    assert main([str(root), "--json", str(tmp_path / "r.json"), "--md", str(tmp_path / "r.md")]) == EXIT_FINDINGS
