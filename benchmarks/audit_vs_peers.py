@@ -12,7 +12,7 @@ the defect's episode, or names no episode at all. A finding naming only defectiv
 no kind is a side effect of that defect and counted as neither. Everything else at warning level or above
 is a false finding, and so is a clock jump reported as dropped frames (no frame was lost).
 
-    python benchmarks/audit_vs_peers.py [--frames 900] [--repeat 3] [--keep DIR]
+    python benchmarks/audit_vs_peers.py [--frames 900] [--small-frames 300] [--repeat 3] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -156,10 +156,15 @@ def run_tool(tool: str, command: list[str], root: Path, repeat: int, env: dict) 
 
 def tools(root: Path, out_dir: Path) -> dict[str, tuple[list[str], callable]]:
     ours_json = out_dir / "demogate-audit.json"
-    ours = [sys.executable, "-m", "demogate.audit", str(root), "--robot", "panda", "--json", str(ours_json),
-            "--md", str(out_dir / "demogate-audit.md")]
-    table = {"demogate-audit": (ours, lambda stdout: parse_demogate(ours_json)),
-             "demogate-audit --decode-video": (ours + ["--decode-video"], lambda stdout: parse_demogate(ours_json))}
+    decoded_json = out_dir / "demogate-audit-decoded.json"
+
+    def ours(out: Path, *extra: str) -> list[str]:
+        return [sys.executable, "-m", "demogate.audit", str(root), "--robot", "panda", "--json", str(out),
+                "--md", str(out.with_suffix(".md")), *extra]
+
+    table = {"demogate-audit": (ours(ours_json), lambda stdout: parse_demogate(ours_json)),
+             "demogate-audit --decode-video": (ours(decoded_json, "--decode-video"),
+                                               lambda stdout: parse_demogate(decoded_json))}
     if (PEER_BIN / "lerobot-doctor").exists():
         table["lerobot-doctor 0.2.0"] = ([str(PEER_BIN / "lerobot-doctor"), "check", str(root), "--json"],
                                          parse_doctor)
@@ -175,11 +180,32 @@ def tools(root: Path, out_dir: Path) -> dict[str, tuple[list[str], callable]]:
     return table
 
 
+def _run_all(root: Path, out_dir: Path, repeat: int, env: dict) -> list[ToolResult]:
+    before = _hashes(root)
+    results = []
+    for tool, (command, parse) in tools(root, out_dir).items():
+        wall, code, stdout = run_tool(tool, command, root, repeat, env)
+        results.append(ToolResult(tool, command, parse(stdout), wall, code, _hashes(root) == before))
+    return results
+
+
+def _build(root: Path, frames: int) -> tuple[list[InjectedDefect], int]:
+    start = time.perf_counter()
+    defects = write_defective_panda(root, frames=frames)
+    total = json.loads((root / "meta/info.json").read_text())["total_frames"]
+    print(f"dataset: {root} ({total} frames, {len(defects)} injected defects, written in "
+          f"{time.perf_counter() - start:.1f} s)")
+    return defects, total
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--frames", type=int, default=900, help="frames per episode (16 episodes, 30 fps)")
+    parser.add_argument("--small-frames", type=int, default=300,
+                        help="frames per episode of a second, smaller dataset: the difference between the two "
+                             "runs gives each tool's frames/s without its start-up cost (0: skip)")
     parser.add_argument("--repeat", type=int, default=3, help="runs per tool; the fastest counts")
-    parser.add_argument("--keep", type=Path, help="build the dataset here and keep it (default: a temp dir)")
+    parser.add_argument("--keep", type=Path, help="build the large dataset here and keep it (default: a temp dir)")
     args = parser.parse_args(argv)
     env = dict(os.environ, HF_HUB_OFFLINE="1", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"),
                PYTHONPATH=str(REPO))
@@ -189,22 +215,24 @@ def main(argv: list[str] | None = None) -> int:
         out_dir.mkdir()
         if root.exists():
             raise SystemExit(f"{root} exists: pass a new directory to --keep")
-        start = time.perf_counter()
-        defects = write_defective_panda(root, frames=args.frames)
-        frames = json.loads((root / "meta/info.json").read_text())["total_frames"]
-        print(f"dataset: {root} ({frames} frames, {len(defects)} injected defects, written in "
-              f"{time.perf_counter() - start:.1f} s)")
-        before = _hashes(root)
-        results = []
-        for tool, (command, parse) in tools(root, out_dir).items():
-            wall, code, stdout = run_tool(tool, command, root, args.repeat, env)
-            unchanged = _hashes(root) == before
-            results.append(ToolResult(tool, command, parse(stdout), wall, code, unchanged))
+        small = None
+        if args.small_frames:
+            _, small_frames = _build(Path(tmp) / "small", args.small_frames)
+            small = (small_frames, {r.tool: r.wall_s for r in _run_all(Path(tmp) / "small", out_dir, args.repeat,
+                                                                         env)})
+        defects, frames = _build(root, args.frames)
+        results = _run_all(root, out_dir, args.repeat, env)
+        marginal = {}
+        if small:
+            for r in results:
+                extra = r.wall_s - small[1][r.tool]
+                marginal[r.tool] = (frames - small[0]) / extra if extra > 0 else float("inf")
         peers = [r for r in results if not r.tool.startswith("demogate-audit")]
         fastest = min(peers, key=lambda r: r.wall_s) if peers else None
+        fastest_marginal = max((marginal[r.tool] for r in peers), default=None) if marginal else None
         print()
-        header = (f"{'tool':<30} {'defects found':>13} {'false':>6} {'side':>5} {'frames/s':>10} "
-                  f"{'x fastest peer':>14} {'exit':>5} {'dataset unchanged':>18}")
+        header = (f"{'tool':<30} {'defects found':>13} {'false':>6} {'side':>5} {'frames/s':>9} {'x fastest':>9} "
+                  f"{'marginal frames/s':>17} {'x fastest':>9} {'exit':>5} {'unchanged':>9}")
         print(header)
         print("-" * len(header))
         detections = {}
@@ -212,8 +240,11 @@ def main(argv: list[str] | None = None) -> int:
             found, false, side = score(r.findings, defects)
             detections[r.tool] = found
             ratio = f"{fastest.wall_s / r.wall_s:.2f}" if fastest else "n/a"
+            m = marginal.get(r.tool)
+            m_text = f"{m:>17.0f}" if m is not None else f"{'n/a':>17}"
+            m_ratio = f"{m / fastest_marginal:>9.2f}" if m is not None and fastest_marginal else f"{'n/a':>9}"
             print(f"{r.tool:<30} {len(found):>6} of {len(defects):<4} {false:>6} {side:>5} "
-                  f"{frames / r.wall_s:>10.0f} {ratio:>14} {r.exit_code:>5} {str(r.unchanged):>18}")
+                  f"{frames / r.wall_s:>9.0f} {ratio:>9} {m_text} {m_ratio} {r.exit_code:>5} {str(r.unchanged):>9}")
         print()
         names = [r.tool.split()[0] + (" -d" if "--decode" in r.tool else "") for r in results]
         print(f"{'defect (episode)':<34} " + " ".join(f"{n:>16}" for n in names))
@@ -221,14 +252,19 @@ def main(argv: list[str] | None = None) -> int:
             where = f"{d.name} ({d.episode if d.episode is not None else 'dataset'})"
             print(f"{where:<34} " + " ".join(f"{('found' if d.name in detections[r.tool] else '-'):>16}"
                                             for r in results))
-        work = json.loads((out_dir / "demogate-audit.json").read_text())["seconds"]
-        print(f"\ndemogate-audit's own timer (last run, reading + checks, no interpreter start): {work:.2f} s")
+        work = {name: json.loads((out_dir / f"{name}.json").read_text())["seconds"]
+                for name in ("demogate-audit", "demogate-audit-decoded")}
+        print(f"\ndemogate-audit's own timer (reading + checks, without interpreter start and imports): "
+              f"{work['demogate-audit']:.2f} s, with --decode-video {work['demogate-audit-decoded']:.2f} s")
         if fastest:
             ours = results[0]
-            print(f"\nfastest peer: {fastest.tool} ({fastest.wall_s:.2f} s); demogate-audit {ours.wall_s:.2f} s: "
+            print(f"fastest peer: {fastest.tool} ({fastest.wall_s:.2f} s); demogate-audit {ours.wall_s:.2f} s: "
                   f"{fastest.wall_s / ours.wall_s:.2f}x its frames/s")
-        print("\nreproduce: bash benchmarks/peers/setup.sh && "
-              f"python benchmarks/audit_vs_peers.py --frames {args.frames} --repeat {args.repeat}")
+        if small:
+            print(f"marginal frames/s: ({frames} - {small[0]}) frames / (wall at {args.frames} - wall at "
+                  f"{args.small_frames} frames per episode); wall = best of {args.repeat} whole-process runs")
+        print("\nreproduce: bash benchmarks/peers/setup.sh && python benchmarks/audit_vs_peers.py "
+              f"--frames {args.frames} --small-frames {args.small_frames} --repeat {args.repeat}")
         for r in results:
             print(f"  {r.tool}: {shlex.join(r.command)}")
     return 0

@@ -13,7 +13,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from demogate.audit.dataset import (
-    BOOKKEEPING,
     CAMERA_DTYPES,
     DTYPE_KINDS,
     INFO,
@@ -399,13 +398,15 @@ def check_frozen(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
             dead = np.flatnonzero(np.nanmax(values, axis=0) == np.nanmin(values, axis=0))
         live = np.setdiff1d(np.arange(values.shape[1]), dead)
         with np.errstate(invalid="ignore"):
-            at_bound = np.maximum((values == np.nanmax(values, axis=0)).mean(0), (values == np.nanmin(values, axis=0)).mean(0))
+            at_max = (values == np.nanmax(values, axis=0)).mean(0)
+            at_bound = np.maximum(at_max, (values == np.nanmin(values, axis=0)).mean(0))
         pinned = [int(j) for j in live if at_bound[j] >= SATURATED_FRACTION]
         if pinned:
             # A note, not a warning: holding a waypoint or a gripper end stop looks the same without limits.
             findings.append(Finding("values.saturated", Severity.INFO, f"dimension(s) {pinned} sit on their "
                                     f"extreme value in >= {SATURATED_FRACTION:.0%} of frames (clipped?)", feature=key,
-                                    evidence={"dims": pinned, "fraction": [round(float(at_bound[j]), 3) for j in pinned]}))
+                                    evidence={"dims": pinned,
+                                              "fraction": [round(float(at_bound[j]), 3) for j in pinned]}))
         if len(dead):
             findings.append(Finding("values.dead_dimension", Severity.WARNING, f"dimension(s) {dead.tolist()} hold "
                                     "one constant value in every episode", feature=key,
@@ -445,9 +446,10 @@ def check_spikes(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
             if len(frames):
                 dims = np.flatnonzero(spiking.any(axis=0)).tolist()
                 worst = float((steps[spiking] / limit[spiking]).max())
-                findings.append(Finding("motion.spike", Severity.ERROR, f"{len(frames)} step(s) beyond {SPIKE_FACTOR:g}x "
-                                        f"the dimension's median step in dim(s) {dims}; first into frame "
-                                        f"{frames[0] + 1}", file=rows.data_file, episode=rows.index, feature=key,
+                findings.append(Finding("motion.spike", Severity.ERROR, f"{len(frames)} step(s) beyond "
+                                        f"{SPIKE_FACTOR:g}x the dimension's median step in dim(s) {dims}; first "
+                                        f"into frame {frames[0] + 1}", file=rows.data_file, episode=rows.index,
+                                        feature=key,
                                         evidence={"frames": (frames + 1).tolist()[:20], "dims": dims,
                                                   "worst_step_over_limit": round(worst, 2)}))
     return findings
