@@ -207,14 +207,26 @@ def _read_tasks(ds: AuditDataset) -> None:
     ds.tasks = {int(i): t for i, t in zip(table.column("task_index").to_pylist(), texts)}
 
 
+def _episode_meta_columns(ds: AuditDataset, file: Path, numeric: set[str]) -> list[str] | None:
+    """The columns the checks use: bookkeeping and the moments of numeric features, not image stats or
+    quantiles (most of the file's width)."""
+    try:
+        names = pq.ParquetFile(file).schema_arrow.names
+    except (pa.ArrowException, OSError):
+        return None  # the full read reports it
+    return [n for n in names if not n.startswith("stats/") or (
+        len(parts := n.split("/")) == 3 and parts[1] in numeric and parts[2] in ("mean", "std", "min", "max"))]
+
+
 def _read_episode_meta(ds: AuditDataset) -> None:
     files = sorted(ds.root.glob(EPISODES_GLOB))
     if not files:
         ds.note("structure.meta_missing", ds.root / "meta/episodes", "no episode metadata "
                 "(meta/episodes/chunk-*/file-*.parquet)")
         return
+    numeric = set(ds.numeric_features())
     for file in files:
-        table = _read_parquet(ds, file)
+        table = _read_parquet(ds, file, columns=_episode_meta_columns(ds, file, numeric))
         if table is None:
             continue
         if "episode_index" not in table.column_names:

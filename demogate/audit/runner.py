@@ -10,7 +10,6 @@ from typing import Any
 from demogate.audit.checks import CHECKS, AuditContext, RobotLimits
 from demogate.audit.dataset import INFO, AuditDataset, load
 from demogate.audit.findings import CheckNotApplicable, Finding, Severity, Skipped
-from demogate.audit.hdf5 import is_hdf5_directory, load_hdf5
 
 REPORT_VERSION = "demogate.audit/1"
 
@@ -56,6 +55,12 @@ def run_checks(ds: AuditDataset, ctx: AuditContext) -> tuple[list[Finding], list
     return findings, ran, skipped
 
 
+def _is_hdf5_directory(root: Path) -> bool:
+    from demogate.audit.hdf5 import is_hdf5_directory
+
+    return is_hdf5_directory(root)
+
+
 def audit(root: str | Path, robot: RobotLimits | None = None, decode_videos: bool = False) -> AuditReport:
     """Read the dataset at ``root`` (never writing to it) and run every applicable check.
 
@@ -63,8 +68,13 @@ def audit(root: str | Path, robot: RobotLimits | None = None, decode_videos: boo
     corrupt frame payloads).
     """
     start = time.perf_counter()
-    hdf5 = is_hdf5_directory(Path(root))
-    ds = load_hdf5(root) if hdf5 else load(root, decode_videos=decode_videos)
+    hdf5 = not (Path(root) / "meta").is_dir() and _is_hdf5_directory(Path(root))
+    if hdf5:
+        from demogate.audit.hdf5 import load_hdf5  # the importer's stack is only loaded for HDF5 input
+
+        ds = load_hdf5(root)
+    else:
+        ds = load(root, decode_videos=decode_videos)
     findings, ran, skipped = run_checks(ds, AuditContext(robot=robot))
     counts = {s.name.lower(): sum(f.severity == s for f in findings) for s in Severity}
     return AuditReport(dataset=str(root), robot=robot.name if robot else None, findings=findings, ran=ran,
