@@ -89,4 +89,6 @@ def unusable_reason(report: AuditReport) -> str | None:
         return None
     first = next((f for f in report.findings if f.file and f.file.endswith(INFO)), None) or next(
         (f for f in report.findings if f.check.startswith("structure.")), None)
-    return f"{first.file}: {first.message}" if first else f"{report.dataset}: not a LeRobot v3 dataset"
+    if first is None:
+        return f"{report.dataset}: not a LeRobot v3 dataset"
+    return f"{Path(report.dataset) / first.file}: {first.message}"
