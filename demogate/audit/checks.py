@@ -32,9 +32,9 @@ STATE_KIND_KEY = "demogate.state_kind"
 
 # A timestamp step is a gap when it spans more than this many periods; below it, it is jitter.
 GAP_PERIODS = 1.5
-# Mean deviation of the steps from their median, as a fraction of the period, above which timing is irregular.
+# Mean deviation of the steps from their mean, as a fraction of the period, above which timing is irregular.
 JITTER_FRACTION = 0.1
-# Median step vs 1/fps: a relative mismatch above this means the declared fps is wrong.
+# Mean regular step vs 1/fps: a relative mismatch above this means the declared fps is wrong.
 PERIOD_TOLERANCE = 0.02
 # Neighbouring steps on each side that set the local velocity a gap step is compared with.
 LOCAL_STEPS = 4
@@ -295,16 +295,17 @@ def check_timestamps(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
                                     evidence={"frames": (backwards + 1).tolist()[:20]}, **where))
         regular = dt[(dt > 0) & (dt < GAP_PERIODS * period)]
         if len(regular) >= 3:
-            median = float(np.median(regular))
-            if abs(median - period) > PERIOD_TOLERANCE * period:
-                findings.append(Finding("time.period", Severity.ERROR, f"median step {median * 1e3:.2f} ms, "
+            # The mean of the regular steps is the clock's rate; a median would pick one mode of jittery steps.
+            mean = float(np.mean(regular))
+            if abs(mean - period) > PERIOD_TOLERANCE * period:
+                findings.append(Finding("time.period", Severity.ERROR, f"mean step {mean * 1e3:.2f} ms, "
                                         f"info.json fps {fps:g} means {period * 1e3:.2f} ms",
-                                        evidence={"median_step_s": median, "period_s": period}, **where))
-            # Around the median step, so a wrong fps is one finding (period), not two.
-            jitter = float(np.mean(np.abs(regular - median)))
+                                        evidence={"mean_step_s": mean, "period_s": period}, **where))
+            # Around the mean step, so a wrong fps is one finding (period), not two.
+            jitter = float(np.mean(np.abs(regular - mean)))
             if jitter > JITTER_FRACTION * period:
                 findings.append(Finding("time.jitter", Severity.WARNING, f"steps vary by {jitter * 1e3:.2f} ms on "
-                                        "average around their median", evidence={"mean_jitter_s": jitter},
+                                        "average around their mean", evidence={"mean_jitter_s": jitter},
                                         **where))
         gaps = np.flatnonzero(dt >= GAP_PERIODS * period)
         if not len(gaps):
@@ -858,7 +859,8 @@ def check_episode_lengths(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
     sigma = 1.4826 * float(np.median(np.abs(lengths - median)))
     findings = []
     for (ep, rows), n in zip(sorted(ds.episodes.items()), lengths):
-        if sigma > 0 and abs(n - median) > 5 * sigma and (n < 0.5 * median or n > 2 * median):
+        # Both: far out of the spread (which is 0 when most episodes share one length) and off by 2x.
+        if abs(n - median) > 5 * sigma and (n < 0.5 * median or n > 2 * median):
             findings.append(Finding("episodes.length_outlier", Severity.WARNING, f"{int(n)} frames, median "
                                     f"{median:g}", file=rows.data_file, episode=ep,
                                     evidence={"frames": int(n), "median": median}))

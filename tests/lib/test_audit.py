@@ -420,3 +420,55 @@ def test_hdf5_drops_clock_jump_nan_and_a_broken_file(tmp_path):
     assert drops and {f.check for f in drops} <= {"time.dropped_frames", "time.gap"}  # frames lost, never a jump
     assert _hashes(root) == before
     assert main([str(root), "--json", str(tmp_path / "r.json"), "--md", str(tmp_path / "r.md")]) == EXIT_FINDINGS
+
+
+def test_metadata_defects_each_get_their_finding(panda_copy):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    info_file, stats_file = panda_copy / "meta/info.json", panda_copy / "meta/stats.json"
+    info = json.loads(info_file.read_text())
+    info["codebase_version"] = "v2.1"
+    info["total_tasks"] = 3
+    info["features"]["observation.images.front"]["shape"] = [96, 128, 3]
+    info_file.write_text(json.dumps(info))
+    stats = json.loads(stats_file.read_text())
+    del stats["action"]
+    stats["observation.state"]["q10"] = stats["observation.state"]["q90"]
+    stats_file.write_text(json.dumps(stats))
+    velocity = episode_column(panda_copy, 2, "observation.velocity")
+    rewrite_column(panda_copy, 2, "observation.velocity", velocity + 1.0)  # per-episode stats now stale
+    data = next((panda_copy / "data").glob("*/*.parquet"))
+    table = pq.read_table(data)
+    pq.write_table(table.append_column("operator_note", pa.array(["x"] * table.num_rows)), data)
+    findings = {(f.check, f.episode, f.feature) for f in audit(panda_copy).findings}
+    assert {("structure.codebase_version", None, "codebase_version"), ("tasks.count", None, "total_tasks"),
+            ("video.resolution", None, "observation.images.front"), ("stats.feature_missing", None, "action"),
+            ("stats.quantile_order", None, "observation.state"), ("stats.episode_stale", 2, "observation.velocity"),
+            ("schema.undeclared_column", None, "operator_note")} <= findings
+
+
+def test_missing_video_file_is_named_with_its_episodes(panda_copy):
+    file = video_file(panda_copy)
+    file.unlink()
+    missing = [f for f in audit(panda_copy).findings if f.check == "video.missing"]
+    assert len(missing) == 1 and missing[0].file == file.relative_to(panda_copy).as_posix()
+    assert missing[0].evidence["episodes"] == list(range(6))
+
+
+def test_start_offset_jitter_and_length_outliers_in_memory():
+    t = np.arange(60) / 10.0
+    state = np.stack([np.sin(t), np.cos(t)], axis=1)
+    assert [f.check for f in check_timestamps(_episode(t + 0.5, state), AuditContext())] == ["time.start_offset"]
+    # Steps alternate 87 / 113 ms: the right period on average, 13 ms off it every frame.
+    shaky = np.r_[0.0, np.cumsum(np.where(np.arange(59) % 2, 0.113, 0.087))]
+    assert [f.check for f in check_timestamps(_episode(shaky, state), AuditContext())] == ["time.jitter"]
+    from demogate.audit.checks import check_episode_lengths
+
+    ds = _episode(t, state)
+    for ep, n in enumerate([60, 60, 61, 59, 60, 12], start=1):
+        ds.episodes[ep] = Episode(index=ep, data_file="data/chunk-000/file-000.parquet", frame_index=np.arange(n),
+                                  global_index=None, timestamp=t[:n], task_index=None,
+                                  features={"observation.state": state[:n]})
+    assert [(f.check, f.episode) for f in check_episode_lengths(ds, AuditContext())] == [
+        ("episodes.length_outlier", 6)]
