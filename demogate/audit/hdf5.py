@@ -19,7 +19,7 @@ from demogate.errors import InputError
 from demogate.importers.hdf5_seed001 import (
     SUFFIXES,
     TIMESTAMP_SCALE,
-    _check_layout,
+    check_layout,
     read_metadata,
 )
 
@@ -55,7 +55,7 @@ def load_hdf5(root: str | Path) -> AuditDataset:
     for index, file in enumerate(files):
         try:
             with h5py.File(file, "r") as h5:
-                _check_layout(h5, file)
+                check_layout(h5, file)
                 fps = read_metadata(h5).get("metadata/fps")
                 if isinstance(fps, (int, float)) and fps > 0:
                     declared_fps.append(float(fps))

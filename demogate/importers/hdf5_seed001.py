@@ -100,7 +100,7 @@ def _dataset(h5: h5py.File, file: Path, name: str) -> h5py.Dataset:
     return obj
 
 
-def _check_layout(h5: h5py.File, file: Path) -> int:
+def check_layout(h5: h5py.File, file: Path) -> int:
     """Structural checks of seed 001's layout; return N, the frame count every dataset must share."""
     ts = _dataset(h5, file, "timestamps")
     if ts.ndim != 1 or ts.dtype.kind not in "fiu":
@@ -211,7 +211,7 @@ def convert_file(file: Path, rel: str, sha256: str, index: int, session_id: str,
     except OSError as exc:
         raise InputError(file, f"not a readable HDF5 file ({exc})") from exc
     with h5:
-        n = _check_layout(h5, file)
+        n = check_layout(h5, file)
         uuid = episode_uuid(FORMAT, sha256, "")
         episode_dir = out_dir / "episodes" / uuid
         episode_dir.mkdir(parents=True)
