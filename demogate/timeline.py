@@ -33,16 +33,89 @@ def _as_2d(values: np.ndarray) -> np.ndarray:
 def resample_hold(t_src: np.ndarray, values: np.ndarray, t_query: np.ndarray) -> Resampled:
     """Zero-order hold: the latest sample at or before t (commands stay in force until replaced)."""
     values = _as_2d(values)
-    idx = np.searchsorted(t_src, t_query, side="right") - 1
-    pad = idx < 0
-    safe = np.maximum(idx, 0)  # searchsorted never passes the end, so only the start needs a guard
-    out = values[safe]
-    age = t_query - t_src[safe]
+    idx = np.searchsorted(t_src, t_query, side="right")
+    idx -= 1
+    pad = idx < 0  # searchsorted never passes the end, so only the start needs a guard
     if pad.any():
+        safe = np.maximum(idx, 0)
+        out, age = values.take(safe, axis=0), t_query - t_src.take(safe)
         out[pad] = np.nan
         age[pad] = np.nan
-    index = np.where(pad, -1, safe)
-    return Resampled(out, age, pad, np.zeros(len(t_query), bool), index, index)
+    else:  # the usual case: no copy of the index, no masking
+        out, age = values.take(idx, axis=0), t_query - t_src.take(idx)
+    return Resampled(out, age, pad, np.zeros(len(t_query), bool), idx, idx)
+
+
+@dataclass
+class _Bracket:
+    """The two samples around every query, found by one ``searchsorted``."""
+
+    left: np.ndarray
+    right: np.ndarray
+    w: np.ndarray            # weight of the right sample
+    pad: np.ndarray
+    exact_left: np.ndarray   # within 1 ns of a sample: that sample as it is, not interpolated
+    exact_right: np.ndarray
+    age: np.ndarray          # t - t_event of the sample the value rests on (NaN where pad)
+    index: np.ndarray        # that sample's row (-1 where pad)
+    neighbour: np.ndarray    # the other row an interpolated value uses
+    interpolated: np.ndarray
+
+
+def _bracket(t_src: np.ndarray, t_query: np.ndarray) -> _Bracket:
+    n = len(t_src)
+    right = np.searchsorted(t_src, t_query, side="left")
+    # np.clip costs several times these two on short arrays; this runs once per stream and episode.
+    np.minimum(right, n - 1, out=right)
+    np.maximum(right, 1, out=right)
+    left = right - 1
+    t_left, t_right = t_src.take(left), t_src.take(right)
+    since_left = t_query - t_left
+    to_right = t_query - t_right
+    span = t_right - t_left
+    positive = span > 0
+    if positive.all():  # strictly increasing stamps: no division guard needed
+        w = since_left / span
+    else:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w = since_left / span
+        w[~positive] = 0.0  # coincident samples: take the left one
+    pad = (t_query < t_src[0]) | (t_query > t_src[-1])
+    # Inside the span the left sample is never after t nor the right one before it, so no abs():
+    # the signs differ only on padded queries, which are masked below.
+    exact_left = since_left <= 1e-9
+    exact_right = to_right >= -1e-9
+    interpolated = ~(exact_left | exact_right | pad)
+    rest = np.where(exact_right, right, left)
+    age = np.where(exact_right, to_right, since_left)  # t - t_src[rest], without a second gather
+    if pad.any():
+        age[pad] = np.nan
+        rest[pad] = -1
+    return _Bracket(left, right, w, pad, exact_left, exact_right, age, rest,
+                    np.where(interpolated, right, rest), interpolated)
+
+
+def _single_sample(t_src: np.ndarray, values: np.ndarray, t_query: np.ndarray) -> Resampled:
+    """Nothing to interpolate between: only an exact hit has a value."""
+    n = len(t_src)
+    hit = np.abs(t_query - t_src[0]) <= 1e-9 if n else np.zeros(len(t_query), bool)
+    out = np.where(hit[:, None], values[:1], np.nan) if n else np.full((len(t_query), values.shape[1]), np.nan)
+    index = np.where(hit, 0, -1)
+    return Resampled(out, np.where(hit, 0.0, np.nan), ~hit, np.zeros(len(t_query), bool), index, index)
+
+
+def _interpolate(values: np.ndarray, b: _Bracket) -> np.ndarray:
+    v_left = values.take(b.left, axis=0)
+    v_right = values.take(b.right, axis=0)
+    # In place: the same arithmetic as v_left + w * (v_right - v_left), one temporary fewer.
+    out = np.subtract(v_right, v_left)
+    out *= b.w[:, None]
+    out += v_left
+    if b.exact_right.any():
+        out[b.exact_right] = v_right[b.exact_right]  # an exact hit is the sample itself, to the bit
+    if b.pad.any():
+        out[b.pad] = np.nan
+    return out
 
 
 def resample_linear(t_src: np.ndarray, values: np.ndarray, t_query: np.ndarray) -> Resampled:
@@ -51,37 +124,10 @@ def resample_linear(t_src: np.ndarray, values: np.ndarray, t_query: np.ndarray) 
     A query within 1 ns of a sample takes that sample as it is (not interpolated).
     """
     values = _as_2d(values)
-    n = len(t_src)
-    if n < 2:  # nothing to interpolate between: only an exact hit has a value
-        hit = np.abs(t_query - t_src[0]) <= 1e-9 if n else np.zeros(len(t_query), bool)
-        out = np.where(hit[:, None], values[:1], np.nan) if n else np.full((len(t_query), values.shape[1]), np.nan)
-        index = np.where(hit, 0, -1)
-        return Resampled(out, np.where(hit, 0.0, np.nan), ~hit, np.zeros(len(t_query), bool), index, index)
-    right = np.searchsorted(t_src, t_query, side="left")
-    # np.clip costs several times these two on short arrays; this runs once per stream and episode.
-    np.minimum(right, n - 1, out=right)
-    np.maximum(right, 1, out=right)
-    left = right - 1
-    t_left, t_right = t_src[left], t_src[right]
-    pad = (t_query < t_src[0]) | (t_query > t_src[-1])
-    since_left = t_query - t_left
-    span = t_right - t_left
-    with np.errstate(divide="ignore", invalid="ignore"):
-        w = since_left / span
-    w[~(span > 0)] = 0.0  # coincident samples: take the left one
-    exact_left = np.abs(since_left) <= 1e-9
-    exact_right = np.abs(t_right - t_query) <= 1e-9
-    v_left = values[left]
-    out = v_left + w[:, None] * (values[right] - v_left)
-    out[exact_right] = values[right[exact_right]]  # an exact hit is the sample itself, to the bit
-    interpolated = ~(exact_left | exact_right | pad)
-    rest = np.where(exact_right, right, left)
-    age = t_query - t_src[rest]
-    if pad.any():
-        out[pad] = np.nan
-        age[pad] = np.nan
-    index = np.where(pad, -1, rest)
-    return Resampled(out, age, pad, interpolated, index, np.where(interpolated, right, index))
+    if len(t_src) < 2:
+        return _single_sample(t_src, values, t_query)
+    b = _bracket(t_src, t_query)
+    return Resampled(_interpolate(values, b), b.age, b.pad, b.interpolated, b.index, b.neighbour)
 
 
 def slerp(q0: np.ndarray, q1: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -100,15 +146,30 @@ def slerp(q0: np.ndarray, q1: np.ndarray, w: np.ndarray) -> np.ndarray:
     return out / np.linalg.norm(out, axis=-1, keepdims=True)
 
 
+def resample_linear_and_slerp(t_src: np.ndarray, values: np.ndarray | None, quats: list[np.ndarray],
+                              t_query: np.ndarray) -> tuple[Resampled, list[np.ndarray]]:
+    """Plain columns interpolated linearly and unit quaternions slerped, all on one lookup.
+
+    ``values`` (N, k) may be None when a stream carries rotations only; the returned Resampled's
+    values are then empty (Q, 0). Each quaternion array (N, 4) comes back as (Q, 4).
+    """
+    plain = _as_2d(values) if values is not None else np.zeros((len(t_src), 0))
+    if len(t_src) < 2:
+        r = _single_sample(t_src, plain, t_query)
+        return r, [_single_sample(t_src, _as_2d(q), t_query).values for q in quats]
+    b = _bracket(t_src, t_query)
+    rotated = []
+    for q in quats:
+        out = slerp(q.take(b.left, axis=0), q.take(b.right, axis=0), np.clip(b.w, 0.0, 1.0))
+        if b.pad.any():
+            out[b.pad] = np.nan
+        rotated.append(out)
+    return Resampled(_interpolate(plain, b), b.age, b.pad, b.interpolated, b.index, b.neighbour), rotated
+
+
 def resample_slerp(t_src: np.ndarray, quats: np.ndarray, t_query: np.ndarray) -> Resampled:
-    base = resample_linear(t_src, quats, t_query)
-    right = np.clip(np.searchsorted(t_src, t_query, side="left"), 1, len(t_src) - 1)
-    left = right - 1
-    span = t_src[right] - t_src[left]
-    w = np.clip(np.where(span > 0, (t_query - t_src[left]) / np.where(span > 0, span, 1), 0.0), 0, 1)
-    out = slerp(quats[left], quats[right], w)
-    out[base.pad] = np.nan
-    return Resampled(out, base.age, base.pad, base.interpolated, base.index, base.neighbour)
+    r, (out,) = resample_linear_and_slerp(t_src, None, [quats], t_query)
+    return Resampled(out, r.age, r.pad, r.interpolated, r.index, r.neighbour)
 
 
 def resample_nearest(t_src: np.ndarray, t_query: np.ndarray) -> Resampled:
@@ -131,12 +192,19 @@ def resample_frame_hold(t_src: np.ndarray, t_query: np.ndarray, tolerance_s: flo
     stands in (and its age says so) instead of the next one, which would leak the future into a
     policy's observation.
     """
-    idx = np.searchsorted(t_src, t_query + tolerance_s, side="right") - 1
+    idx = np.searchsorted(t_src, t_query + tolerance_s, side="right")
+    idx -= 1
     pad = (idx < 0) | (t_query > t_src[-1] + tolerance_s)
-    safe = np.clip(idx, 0, len(t_src) - 1)
-    age = np.where(pad, np.nan, t_query - t_src[safe])
+    if pad.any():
+        safe = np.maximum(idx, 0)  # searchsorted never passes the end
+        age = t_query - t_src.take(safe)
+        age[pad] = np.nan
+        index = np.where(pad, -1, safe)
+    else:
+        safe = index = idx
+        age = t_query - t_src.take(idx)
     values = safe[:, None].astype(np.float64)
-    return Resampled(values, age, pad, np.zeros(len(t_query), bool), np.where(pad, -1, safe))
+    return Resampled(values, age, pad, np.zeros(len(t_query), bool), index)
 
 
 def repeated_mask(index: np.ndarray) -> np.ndarray:

@@ -35,11 +35,11 @@ from demogate.rawstore import RawStore
 from demogate.stage import atomic_outputs, load_params, progress, run_stage
 from demogate.stream_health import stream_health
 from demogate.timeline import (
+    Resampled,
     repeated_mask,
     resample_frame_hold,
     resample_hold,
-    resample_linear,
-    resample_slerp,
+    resample_linear_and_slerp,
 )
 from demogate.video import VideoError, decode_video
 from schemas.aligned import (
@@ -228,6 +228,28 @@ class PreparedStream:
     def t_corrected(self) -> np.ndarray:
         return self.t - self.correction_s
 
+    @functools.cached_property
+    def float_fields(self) -> list[tuple[str, int]]:
+        """The float columns alignment resamples, with their widths, in spec order."""
+        fields = [(f, c.width) for f, c in self.spec.columns.items() if c.dtype == "float64"]
+        if not fields:
+            raise InputError(self.file, "stream has no float column to align", field="columns")
+        return fields
+
+    @functools.cached_property
+    def float_slices(self) -> dict[str, slice]:
+        out, start = {}, 0
+        for f, width in self.float_fields:
+            out[f] = slice(start, start + width)
+            start += width
+        return out
+
+    @functools.cached_property
+    def float_values(self) -> np.ndarray:
+        """Every float column side by side, (N, total width): one block, so one gather per lookup."""
+        return np.hstack([column_array(self.table, f, self.file).reshape(len(self.t), -1)
+                          for f, _ in self.float_fields])
+
 
 def frozen_samples(table, spec: StreamSpec) -> np.ndarray:
     """Samples whose measured value equals their predecessor's bit for bit in any float column.
@@ -409,37 +431,50 @@ class MasterFrames:
     clock_source: str
 
 
+def resample_frames(s: PreparedStream, t: np.ndarray) -> tuple[np.ndarray, Resampled]:
+    """The video frame shown at each time ``t``: the latest exposed no later than half a period
+    after it (-1 outside the stream), and the lookup."""
+    result = resample_frame_hold(s.t_corrected, t, 0.5 * s.period_s)
+    idx = column_array(s.table, "frame_index", s.file)
+    return np.where(result.pad, -1, idx.take(np.maximum(result.index, 0))), result
+
+
+def resample_values(s: PreparedStream, t: np.ndarray, method: str) -> tuple[dict[str, np.ndarray], Resampled]:
+    """Every float column of a (non-camera) stream at times ``t``, on one lookup for the stream.
+
+    Observations are interpolated (quaternions slerped), commands held as they are, quaternions
+    included. Returns each column as (Q, width) and the lookup (ages, pad, rows used).
+    """
+    rotations = [f for f, _ in s.float_fields if f.endswith("quat")] if method == "linear" else []
+    if method == "hold":
+        result = resample_hold(s.t_corrected, s.float_values, t)
+        rotated = []
+    else:
+        kept = [s.float_values[:, cols] for f, cols in s.float_slices.items() if f not in rotations]
+        plain = s.float_values if not rotations else (np.hstack(kept) if kept else None)
+        result, rotated = resample_linear_and_slerp(
+            s.t_corrected, plain, [s.float_values[:, s.float_slices[f]] for f in rotations], t)
+    out, start = {}, 0
+    for f, width in s.float_fields:
+        if f in rotations:
+            continue
+        out[f] = result.values[:, start:start + width]  # (Q, width): views into one resampled block
+        start += width
+    out.update(zip(rotations, rotated))
+    return out, result
+
+
 def resample_stream(s: PreparedStream, master: MasterFrames, cfg: AlignConfig, columns: dict) -> StreamAlignment:
     name, t = s.spec.name, master.t
     ages = cfg.streams[name]
     method = _method(name, cfg)
-    t_src = s.t_corrected
     if name.startswith(CAMERA_PREFIX):
-        result = resample_frame_hold(t_src, t, 0.5 * s.period_s)
-        idx = column_array(s.table, "frame_index", s.file)
-        columns[f"{name}.frame_index"] = np.where(result.pad, -1, idx[np.maximum(result.index, 0)])
+        columns[f"{name}.frame_index"], result = resample_frames(s, t)
         # A frame older than half a period is not this instant's frame: an earlier one reused.
         repeated = (np.abs(np.nan_to_num(result.age)) > 0.5 * s.period_s) | repeated_mask(result.index)
     else:
-        fields = [(f, c.width) for f, c in s.spec.columns.items() if c.dtype == "float64"]
-        if not fields:
-            raise InputError(s.file, "stream has no float column to align", field="columns")
-        # All columns of a stream share its stamps: one lookup serves them all. Quaternions are
-        # slerped on their own; held commands are held as they are, quaternions included.
-        rotations = [f for f, _ in fields if f.endswith("quat")] if method == "linear" else []
-        stacked = [(f, w) for f, w in fields if f not in rotations]
-        result = None
-        if stacked:
-            values = np.hstack([column_array(s.table, f, s.file).reshape(len(t_src), -1) for f, _ in stacked])
-            result = (resample_hold if method == "hold" else resample_linear)(t_src, values, t)
-            start = 0
-            for f, w in stacked:
-                columns[f"{name}.{f}"] = result.values[:, start:start + w]  # (Q, width), as before
-                start += w
-        for f in rotations:
-            r = resample_slerp(t_src, column_array(s.table, f, s.file), t)
-            columns[f"{name}.{f}"] = r.values
-            result = result or r
+        values, result = resample_values(s, t, method)
+        columns.update({f"{name}.{f}": v for f, v in values.items()})
         rest = np.maximum(result.index, 0)
         other = np.maximum(result.neighbour if result.neighbour is not None else result.index, 0)
         # A value resting on (or interpolated from) a stuck sensor's copy is a reused value.
