@@ -1,22 +1,36 @@
 """Align throughput: align's vectorised resampling vs a seed-001-style per-frame loop, same streams, one run.
 
-The reference does what seed 001's scripts do: for every master frame and every stream, a
-binary search (``bisect``) for the bracketing samples, then linear interpolation (or a hold,
-or a frame pick) in Python. Align does the same lookups with one ``searchsorted`` per stream
-over all frames. Both run here on the same prepared streams (probe offsets, clock-jump and
-cross-correlation corrections already applied), their outputs are compared value by value,
-and the ratio of their frame rates is printed. Peak memory is measured per episode with
-``tracemalloc`` around the whole of align's episode function (decode, correlation, resampling,
-writing): it stays flat as episodes accumulate, because align holds one episode at a time.
+The reference does what seed 001's scripts do: for every master frame and every quantity, a
+binary search (``bisect``) for the bracketing samples, then linear interpolation (slerp for a
+rotation that is interpolated, a hold for commands, a frame pick for cameras) in Python. Align
+does the same lookups with one ``searchsorted`` per stream over all frames and all its columns
+(``stages.align.resample_values`` / ``resample_frames``: the functions align's resample_stream
+itself calls). Both run here on the same prepared streams (probe offsets, clock-jump and
+cross-correlation corrections already applied; columns read from the tables before either is
+timed), their outputs are compared value by value, and the ratio of their frame rates is printed.
+
+Two lengths are measured, because the reference costs O(frames) in Python while align pays a
+fixed per-stream cost of a few dozen numpy calls: the recorded episodes as they are (the default
+run's are ~14 s), and minutes-long episodes made by concatenating each episode's recorded streams
+with themselves, every copy shifted by the episode's span (``--minutes``, default 5). The ratio
+printed against the 100x target is the long one; the short one is printed beside it.
+
+Peak memory is measured per episode with ``tracemalloc`` around the whole of align's episode
+function (decode, correlation, resampling, writing): it stays flat as episodes accumulate,
+because align holds one episode at a time.
 
     MUJOCO_GL=egl python -m benchmarks.align_throughput --project PATH   # a project with data/raw_store
     MUJOCO_GL=egl python -m benchmarks.align_throughput --build          # builds the tiny run first (~1 min)
+
+The code measured is this checkout's (``--project`` supplies data only).
 """
 
 from __future__ import annotations
 
 import argparse
 import bisect
+import dataclasses
+import math
 import os
 import resource
 import sys
@@ -26,18 +40,38 @@ import tracemalloc
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+CHECKOUT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(CHECKOUT))  # measure this checkout's align, whatever project holds the data
 
 import numpy as np  # noqa: E402
+
+
+def _reference_slerp(q0: np.ndarray, q1: np.ndarray, w: float) -> list[float]:
+    """One pair of unit quaternions (wxyz), shortest arc, in plain Python."""
+    n0, n1 = math.sqrt(sum(x * x for x in q0)), math.sqrt(sum(x * x for x in q1))
+    a, b = [x / n0 for x in q0], [x / n1 for x in q1]
+    dot = sum(x * y for x, y in zip(a, b))
+    if dot < 0:
+        b, dot = [-x for x in b], -dot
+    theta = math.acos(min(dot, 1.0))
+    if theta < 1e-6:
+        ka, kb = 1 - w, w
+    else:
+        ka, kb = math.sin((1 - w) * theta) / math.sin(theta), math.sin(w * theta) / math.sin(theta)
+    out = [ka * x + kb * y for x, y in zip(a, b)]
+    norm = math.sqrt(sum(x * x for x in out))
+    return [x / norm for x in out]
 
 
 def reference_resample(times: list[float], values: np.ndarray, frame_times: list[float], method: str,
                        tolerance_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Seed 001 section 5.2 as its recorder does it: for every camera frame, a binary search for the
-    neighbouring samples of one quantity, then ``value0 + ratio * (value1 - value0)``."""
+    neighbouring samples of one quantity, then ``value0 + ratio * (value1 - value0)`` (or a slerp
+    for a rotation, a hold for a command, the latest frame for a camera)."""
     out = np.full((len(frame_times), values.shape[1]), np.nan)
     age = np.full(len(frame_times), np.nan)
     for q, t in enumerate(frame_times):
-        if method == "linear":
+        if method in ("linear", "slerp"):
             if t < times[0] or t > times[-1]:
                 continue
             j = bisect.bisect_left(times, t)
@@ -46,7 +80,10 @@ def reference_resample(times: list[float], values: np.ndarray, frame_times: list
                 continue
             t0, t1 = times[j - 1], times[j]
             ratio = (t - t0) / (t1 - t0)
-            out[q] = values[j - 1] + ratio * (values[j] - values[j - 1])
+            if method == "slerp":
+                out[q] = _reference_slerp(values[j - 1], values[j], ratio)
+            else:
+                out[q] = values[j - 1] + ratio * (values[j] - values[j - 1])
             age[q] = t - t0
         else:  # hold (commands) or frame (latest frame exposed no later than t + tolerance)
             reach = t + tolerance_s if method == "frame" else t
@@ -57,20 +94,13 @@ def reference_resample(times: list[float], values: np.ndarray, frame_times: list
     return out, age
 
 
-def vectorised_resample(t_src, values, t_query, method, tolerance_s=0.0):
-    """What align runs: one searchsorted per stream for all frames and all value columns at once."""
-    from demogate.timeline import resample_frame_hold, resample_hold, resample_linear
+@dataclasses.dataclass
+class Job:
+    """One stream as both sides see it: align's prepared stream, and the reference's per-quantity lists."""
 
-    if method == "linear":
-        r = resample_linear(t_src, values, t_query)
-    elif method == "hold":
-        r = resample_hold(t_src, values, t_query)
-    else:
-        r = resample_frame_hold(t_src, t_query, tolerance_s)
-        picked = values[np.maximum(r.index, 0)].astype(np.float64)
-        picked[r.pad] = np.nan
-        return picked, r.age
-    return r.values, r.age
+    stream: object                      # stages.align.PreparedStream
+    method: str                         # align's: frame_hold | hold | linear
+    quantities: list[tuple[str, str, np.ndarray, float]]  # (column, reference method, (N, width), tolerance)
 
 
 def episode_streams(store, uuid, cfg):
@@ -84,57 +114,131 @@ def episode_streams(store, uuid, cfg):
                                       cfg.streams[s.name].detect_frozen if s.name in cfg.streams else False)
                for s in record.streams if s.file in entry.files}
     synchronise_clocks(streams, record, store, uuid, cfg.clock_sync)
-    t_master = streams[cfg.master].t_corrected
-    jobs = []  # (stream, [(field, width)], t, stacked values, method, tolerance)
+    jobs = []
     for name, s in streams.items():
         if name == cfg.master:
             continue
         method = _method(name, cfg)
         if method == "frame_hold":
             index = column_array(s.table, "frame_index").reshape(-1, 1).astype(np.float64)
-            jobs.append((name, [("frame_index", 1)], s.t_corrected, index, "frame", 0.5 * s.period_s))
+            jobs.append(Job(s, method, [("frame_index", "frame", index, 0.5 * s.period_s)]))
             continue
-        # Every float column but quaternions (the seed's loop has no slerp; align slerps them apart).
-        fields = [(f, c.width) for f, c in s.spec.columns.items() if c.dtype == "float64" and not f.endswith("quat")]
-        values = np.hstack([column_array(s.table, f).reshape(len(s.t), -1) for f, _ in fields])
-        jobs.append((name, fields, s.t_corrected, values, "hold" if method == "hold" else "linear", 0.0))
-    return t_master, jobs
+        # Every float column align resamples, quaternions included (slerped where align slerps them).
+        quantities = [(f, "hold" if method == "hold" else ("slerp" if f.endswith("quat") else "linear"),
+                       s.float_values[:, s.float_slices[f]], 0.0) for f, _ in s.float_fields]
+        jobs.append(Job(s, method, quantities))
+    return streams[cfg.master].t_corrected, jobs
 
 
-def measure_throughput(store, cfg, repeats: int) -> dict:
-    """The reference interpolates each quantity on its own, frame by frame (as the seed's recorder
-    does for pose, gripper and targets); align looks each stream up once for all its columns."""
-    frames, ref_s, vec_s, worst, lookups = 0, 0.0, 0.0, 0.0, 0
-    for uuid in store.episode_uuids:
-        t_master, jobs = episode_streams(store, uuid, cfg)
-        frames += len(t_master)
-        frame_times = t_master.tolist()
-        per_field = []  # (job, field slice, times list) prepared outside the timing, like ROS queues
-        for k, (_, fields, t, values, method, tol) in enumerate(jobs):
-            start, times = 0, t.tolist()
-            for _, width in fields:
-                per_field.append((k, slice(start, start + width), times, values[:, start:start + width], method, tol))
-                start += width
-        lookups += len(t_master) * len(per_field)
-        t0 = time.perf_counter()
-        ref = [reference_resample(times, v, frame_times, m, tol) for _, _, times, v, m, tol in per_field]
-        ref_s += time.perf_counter() - t0
-        t0 = time.perf_counter()
-        for _ in range(repeats):
-            vec = [vectorised_resample(t, v, t_master, m, tol) for _, _, t, v, m, tol in jobs]
-        vec_s += (time.perf_counter() - t0) / repeats
-        for (k, cols, *_), (rv, ra) in zip(per_field, ref):
-            vv, va = vec[k][0][:, cols], vec[k][1]
-            name = jobs[k][0]
+def lengthen(t_master: np.ndarray, jobs: list[Job], minutes: float) -> tuple[np.ndarray, list[Job], int]:
+    """A minutes-long episode from a recorded one: its streams repeated back to back, each copy
+    shifted by the span of the recording plus one master period (so no two copies overlap)."""
+    starts = [t_master[0]] + [j.stream.t_corrected[0] for j in jobs]
+    ends = [t_master[-1]] + [j.stream.t_corrected[-1] for j in jobs]
+    shift = max(ends) - min(starts) + float(np.median(np.diff(t_master)))
+    copies = max(1, math.ceil(minutes * 60.0 / shift))
+    offsets = np.arange(copies) * shift
+
+    def repeat_times(t):
+        return (t[None, :] + offsets[:, None]).ravel()
+
+    long_jobs = []
+    for j in jobs:
+        s = j.stream
+        # Shifting t (the correction stays) moves t_corrected by the same amount.
+        long = dataclasses.replace(s, t=repeat_times(s.t), seq=np.tile(s.seq, copies),
+                                   u_steps=np.tile(s.u_steps, copies), frozen=np.tile(s.frozen, copies))
+        if j.method == "frame_hold":  # the cached column blocks, repeated like the stamps
+            long.__dict__["frame_index"] = np.tile(s.frame_index, copies)
+        else:
+            long.__dict__["float_values"] = np.tile(s.float_values, (copies, 1))
+        long_jobs.append(Job(long, j.method, [(f, m, np.tile(v, (copies, 1)), tol) for f, m, v, tol in j.quantities]))
+    return repeat_times(t_master), long_jobs, copies
+
+
+def align_side(jobs: list[Job], t_master: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """What align runs per stream: one lookup, every column; cameras give the frame shown."""
+    from stages.align import resample_frames, resample_values
+
+    out = []
+    for j in jobs:
+        if j.method == "frame_hold":
+            frame_index, r = resample_frames(j.stream, t_master)
+            out.append(({"frame_index": frame_index}, r))
+        else:
+            out.append(resample_values(j.stream, t_master, j.method))
+    return out
+
+
+def reference_side(jobs: list[Job], frame_times: list[float], times: list[list[float]]):
+    """The per-frame loop, quantity by quantity, on Python lists prepared outside the timing."""
+    return [[reference_resample(ts, v, frame_times, m, tol) for _, m, v, tol in j.quantities]
+            for j, ts in zip(jobs, times)]
+
+
+def compare(uuid: str, jobs: list[Job], ref, vec) -> float:
+    """Largest |reference - align| over every value and age; raises where they disagree on presence."""
+    worst = 0.0
+    for j, ref_job, (values, lookup) in zip(jobs, ref, vec):
+        va = lookup.age
+        for (field, *_), (rv, ra) in zip(j.quantities, ref_job):
+            vv = values[field].reshape(len(va), -1).astype(np.float64)
+            if field == "frame_index":  # align marks a frame outside the stream -1, the reference NaN
+                vv[lookup.pad] = np.nan
+            where = f"{uuid} {j.stream.spec.name}.{field}"
             if not (np.array_equal(np.isnan(rv), np.isnan(vv)) and np.array_equal(np.isnan(ra), np.isnan(va))):
-                raise AssertionError(f"{uuid} {name}: reference and align disagree on which frames have a value")
+                raise AssertionError(f"{where}: reference and align disagree on which frames have a value")
             if not np.array_equal(np.isinf(rv), np.isinf(vv)):  # injected inf faults pass through both alike
-                raise AssertionError(f"{uuid} {name}: reference and align disagree on infinite values")
+                raise AssertionError(f"{where}: reference and align disagree on infinite values")
             finite = np.isfinite(rv)
             worst = max(worst, float(np.max(np.abs(rv[finite] - vv[finite]), initial=0.0)),
                         float(np.nanmax(np.abs(ra - va), initial=0.0)))
-    return {"episodes": len(store.episode_uuids), "frames": frames, "lookups": lookups,
-            "reference_s": ref_s, "align_s": vec_s, "ratio": ref_s / vec_s, "max_abs_diff": worst}
+    return worst
+
+
+def best_of(repeats: int, fn) -> tuple[float, object]:
+    best, result = math.inf, None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        result = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, result
+
+
+def measure_throughput(store, cfg, repeats: int, minutes: float | None) -> dict:
+    """Both sides on every episode, best of ``repeats`` each (the host is shared: the minimum is the
+    least disturbed run of each). ``minutes``: the lengthened episodes instead of the recorded ones."""
+    frames, ref_s, vec_s, worst, lookups, copies = 0, 0.0, 0.0, 0.0, 0, 1
+    for uuid in store.episode_uuids:
+        t_master, jobs = episode_streams(store, uuid, cfg)
+        if minutes:
+            t_master, jobs, copies = lengthen(t_master, jobs, minutes)
+        frames += len(t_master)
+        frame_times = t_master.tolist()
+        times = [j.stream.t_corrected.tolist() for j in jobs]  # like ROS message queues: ready before the loop
+        lookups += len(t_master) * sum(len(j.quantities) for j in jobs)
+        seconds, ref = best_of(3, lambda: reference_side(jobs, frame_times, times))
+        ref_s += seconds
+        seconds, vec = best_of(repeats, lambda: align_side(jobs, t_master))
+        vec_s += seconds
+        worst = max(worst, compare(uuid, jobs, ref, vec))
+    duration = frames / (1.0 / float(np.median(np.diff(t_master)))) / len(store.episode_uuids)
+    return {"episodes": len(store.episode_uuids), "frames": frames, "lookups": lookups, "copies": copies,
+            "episode_s": duration, "reference_s": ref_s, "align_s": vec_s, "ratio": ref_s / vec_s,
+            "max_abs_diff": worst}
+
+
+def measure_long_memory(store, cfg, minutes: float) -> tuple[float, int]:
+    """tracemalloc peak of resampling every stream of one lengthened episode: grows with its length."""
+    t_master, jobs = episode_streams(store, store.episode_uuids[0], cfg)
+    t_master, jobs, _ = lengthen(t_master, jobs, minutes)
+    tracemalloc.start()
+    before, _ = tracemalloc.get_traced_memory()
+    tracemalloc.reset_peak()
+    align_side(jobs, t_master)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    return peak - before, len(t_master)
 
 
 def measure_memory(store, cfg, registry) -> dict:
@@ -180,35 +284,50 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--project", type=Path, default=Path("."), help="directory holding data/raw_store")
     parser.add_argument("--build", action="store_true", help="build the tiny run in a temp dir and use it")
-    parser.add_argument("--repeats", type=int, default=20, help="repetitions of the (fast) vectorised pass")
+    parser.add_argument("--repeats", type=int, default=20, help="repetitions of the (fast) vectorised pass; "
+                                                               "the reference loop runs 3 times; the best of each counts")
+    parser.add_argument("--minutes", type=float, default=5.0, help="length of the lengthened episodes")
     args = parser.parse_args()
     project = build_tiny() if args.build else args.project.resolve()
     if not (project / "data/raw_store/manifest.json").is_file():
         sys.exit(f"{project}: no data/raw_store; run the pipeline up to calibrate, or pass --build")
     os.chdir(project)
-    sys.path.insert(0, str(project))
+    import demogate
     from demogate.io import read_model
     from demogate.rawstore import RawStore
     from demogate.stage import load_params
     from schemas.calibration import CalibrationRegistry
     from stages.align import AlignParams
 
+    print(f"code: {Path(demogate.__file__).parent.parent}; data: {project}")
     cfg = load_params(AlignParams, project / "params.yaml").align
     store = RawStore(project / "data/raw_store")
     registry = read_model(project / "data/calibration/registry.json", CalibrationRegistry)
-    r = measure_throughput(store, cfg, args.repeats)
-    print(f"align throughput ({r['episodes']} episodes, {r['frames']} master frames, {r['lookups']} "
-          f"field-frame lookups): reference loop {r['frames'] / r['reference_s']:.0f} frames/s, align "
-          f"{r['frames'] / r['align_s']:.0f} frames/s -> ratio {r['ratio']:.0f}x (target >= 100x)")
-    print(f"agreement: max |reference - align| = {r['max_abs_diff']:.3g} over every value and age")
+    results = {"recorded": measure_throughput(store, cfg, args.repeats, None),
+               "long": measure_throughput(store, cfg, max(3, args.repeats // 4), args.minutes)}
+    for label, r in results.items():
+        what = ("recorded episodes as they are" if label == "recorded" else
+                f"recorded streams concatenated {r['copies']}x with shifted times")
+        print(f"align throughput, {what} ({r['episodes']} episodes of ~{r['episode_s']:.0f} s, {r['frames']} "
+              f"master frames, {r['lookups']} quantity-frame lookups): reference loop "
+              f"{r['frames'] / r['reference_s']:.0f} frames/s, align {r['frames'] / r['align_s']:.0f} frames/s "
+              f"-> ratio {r['ratio']:.0f}x")
+        print(f"  agreement: max |reference - align| = {r['max_abs_diff']:.3g} over every value and age")
+    long = results["long"]
+    print(f"ratio on ~{long['episode_s'] / 60:.0f}-minute episodes {long['ratio']:.0f}x (target >= 100x: "
+          f"{'met' if long['ratio'] >= 100 else 'NOT met'}); on the recorded ~{results['recorded']['episode_s']:.0f} s "
+          f"episodes {results['recorded']['ratio']:.0f}x")
     m = measure_memory(store, cfg, registry)
     mib = 1 / 2 ** 20
     print("peak traced memory per episode (align_episode, MiB): "
           + ", ".join(f"{p * mib:.1f}" for p in m["peaks"])
-          + f"  | raw bytes per episode (MiB): " + ", ".join(f"{s * mib:.1f}" for s in m["raw_bytes"]))
+          + "  | raw bytes per episode (MiB): " + ", ".join(f"{s * mib:.1f}" for s in m["raw_bytes"]))
     print(f"whole run ({len(m['peaks'])} episodes): peak {m['run_peak'] * mib:.1f} MiB = the largest episode's "
           f"{max(m['peaks']) * mib:.1f} MiB, not the sum {sum(m['peaks']) * mib:.1f} MiB; "
           f"process max RSS {m['maxrss_kb'] / 1024:.0f} MiB")
+    peak, frames = measure_long_memory(store, cfg, args.minutes)
+    print(f"resampling one lengthened episode ({frames} master frames): peak traced {peak * mib:.1f} MiB")
+
 
 if __name__ == "__main__":
     main()

@@ -245,6 +245,11 @@ class PreparedStream:
         return out
 
     @functools.cached_property
+    def frame_index(self) -> np.ndarray:
+        """A camera stream's video frame per row."""
+        return column_array(self.table, "frame_index", self.file)
+
+    @functools.cached_property
     def float_values(self) -> np.ndarray:
         """Every float column side by side, (N, total width): one block, so one gather per lookup."""
         return np.hstack([column_array(self.table, f, self.file).reshape(len(self.t), -1)
@@ -435,8 +440,7 @@ def resample_frames(s: PreparedStream, t: np.ndarray) -> tuple[np.ndarray, Resam
     """The video frame shown at each time ``t``: the latest exposed no later than half a period
     after it (-1 outside the stream), and the lookup."""
     result = resample_frame_hold(s.t_corrected, t, 0.5 * s.period_s)
-    idx = column_array(s.table, "frame_index", s.file)
-    return np.where(result.pad, -1, idx.take(np.maximum(result.index, 0))), result
+    return np.where(result.pad, -1, s.frame_index.take(np.maximum(result.index, 0))), result
 
 
 def resample_values(s: PreparedStream, t: np.ndarray, method: str) -> tuple[dict[str, np.ndarray], Resampled]:
