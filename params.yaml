@@ -268,6 +268,18 @@ align:
         column: joint_target
       lag_ms: 82.0
       lag_tolerance_ms: 30.0
+      refine:
+        stream:
+          name: joint_state
+          signal: speed
+          column: effort
+        partner:
+          name: action.sent
+          signal: speed
+          column: joint_target
+        lag_ms: 57.0
+        lag_tolerance_ms: 3.0
+        window_ms: 50.0
     - stream:
         name: gripper_state
         signal: speed
@@ -278,6 +290,17 @@ align:
         column: gripper_target
       lag_ms: 92.0
       lag_tolerance_ms: 15.0
+    - stream:
+        name: force
+        signal: speed
+        column: wrench
+      partner:
+        name: joint_state
+        signal: speed
+        column: effort
+      lag_ms: 1.0
+      lag_tolerance_ms: 2.0
+      min_correlation: 0.4
     - stream:
         name: camera.scene
         signal: image_motion

@@ -229,31 +229,41 @@ def _on_grid(signal: MotionSignal, grid: np.ndarray, max_span: float) -> np.ndar
     return out
 
 
-def _peak(corr: np.ndarray, lags: np.ndarray, dt: float) -> tuple[float, float, int]:
-    """Sub-grid peak by a parabola through the maximum and its neighbours."""
-    if not np.isfinite(corr).any():
+def _peak(corr: np.ndarray, lags: np.ndarray, dt: float, select: np.ndarray | None = None) -> tuple[float, float, int]:
+    """Sub-grid peak by a parabola through the maximum and its neighbours.
+
+    ``select`` (same shape as ``corr``) picks the grid point instead of ``corr`` itself; the
+    parabola is still fitted to ``corr`` there.
+    """
+    select = corr if select is None else select
+    if not np.isfinite(select).any():
         return float("nan"), float("nan"), -1
-    k = int(np.nanargmax(corr))
+    k = int(np.nanargmax(select))
     lag = float(lags[k] * dt)
     if 0 < k < len(corr) - 1 and np.all(np.isfinite(corr[k - 1:k + 2])):
         a, b, c = corr[k - 1], corr[k], corr[k + 1]
         denom = a - 2 * b + c
-        if denom < 0:
+        if denom < 0 and b >= max(a, c):  # a selected point that is no local maximum stays on the grid
             lag += float(0.5 * (a - c) / denom * dt)
     return lag, float(corr[k]), k
 
 
-def estimate_lag(partner: MotionSignal, stream: MotionSignal, window_s: float, grid_s: float,
-                 blocks: int = 8, floor_fraction: float = 0.05, max_gap_s: float = 0.25) -> LagEstimate | None:
-    """How far ``stream``'s motion trails ``partner``'s, by normalised cross-correlation.
+@dataclass(frozen=True)
+class Correlation:
+    """Pearson correlation of two motion signals per lag (columns) and jackknife replicate (rows:
+    row r leaves time block r out, the last row keeps everything)."""
 
-    Both signals are log-compressed, put on a common grid and correlated at every lag within
-    +-``window_s`` (Pearson over the overlapping samples, so the shrinking overlap at large lags
-    does not bias the peak). The uncertainty comes from deleting one of ``blocks`` contiguous
-    time blocks at a time and re-finding the peak: a peak carried by one burst of motion, or
-    ambiguous between two lags, shows up as a large spread. Returns None when the signals share
-    too little time to say anything.
-    """
+    lags_s: np.ndarray      # (L,) lag of the stream behind the partner, search centre included
+    corr: np.ndarray        # (blocks + 1, L); NaN where the overlap is too short
+    grid_s: float
+    overlap_s: float
+
+
+def correlate(partner: MotionSignal, stream: MotionSignal, window_s: float, grid_s: float,
+              blocks: int = 8, floor_fraction: float = 0.05, max_gap_s: float = 0.25,
+              centre_s: float = 0.0) -> Correlation | None:
+    """The correlation curves ``estimate_lag`` reads its peak from (see there); None when the signals
+    share too little time to say anything."""
     lo = max(partner.t[0], stream.t[0]) if len(partner.t) and len(stream.t) else 0.0
     hi = min(partner.t[-1], stream.t[-1]) if len(partner.t) and len(stream.t) else 0.0
     if len(partner.t) < 4 or len(stream.t) < 4 or hi - lo < 4 * window_s:
@@ -263,7 +273,7 @@ def estimate_lag(partner: MotionSignal, stream: MotionSignal, window_s: float, g
     a = _on_grid(MotionSignal(partner.t, compress(partner.value, floor_fraction)), grid, max_gap_s)
     # The stream is read beyond the common span by up to the search window on either side, so
     # windows[i, j] is the stream at grid time i shifted by (j - k_max) steps.
-    grid_b = lo + (np.arange(len(grid) + 2 * k_max) - k_max) * grid_s
+    grid_b = lo + centre_s + (np.arange(len(grid) + 2 * k_max) - k_max) * grid_s
     b = _on_grid(MotionSignal(stream.t, compress(stream.value, floor_fraction)), grid_b, max_gap_s)
     windows = np.lib.stride_tricks.sliding_window_view(b, 2 * k_max + 1)
     valid_b = np.isfinite(windows)
@@ -294,16 +304,53 @@ def estimate_lag(partner: MotionSignal, stream: MotionSignal, window_s: float, g
         var = (n * saa - sa * sa) * (n * sbb - sb * sb)
         corr = np.where((var > 0) & enough, cov / np.sqrt(var), np.nan)
     lags = np.arange(-k_max, k_max + 1)
-    lag, rho, k = _peak(corr[-1], lags, grid_s)
+    return Correlation(lags_s=centre_s + lags * grid_s, corr=corr, grid_s=grid_s, overlap_s=float(hi - lo))
+
+
+def peak_of(c: Correlation | None, lobe: Correlation | None = None) -> LagEstimate | None:
+    """The lag of the highest correlation, sub-grid, with its jackknife spread.
+
+    ``lobe`` (curves of another signal pair on the same grid of clock offsets) is added before
+    the grid point is picked, in every replicate: a broad peak whose position is known only
+    loosely then selects which lobe of a sharp but periodic one is meant. The lag is refined,
+    and the correlation reported, from the sharp pair's curve alone.
+    """
+    if c is None:
+        return None
+    select = None if lobe is None else c.corr + lobe.corr
+    steps = np.arange(len(c.lags_s))
+
+    def lag_of(row: int) -> tuple[float, float, int]:
+        return _peak(c.corr[row], steps, c.grid_s, None if select is None else select[row])
+
+    lag, rho, k = lag_of(-1)
     if k < 0:
         return None
-    replicates = np.array([_peak(corr[r], lags, grid_s)[0] for r in range(blocks)])
+    replicates = np.array([lag_of(r)[0] for r in range(len(c.corr) - 1)]) + c.lags_s[0]
     replicates = replicates[np.isfinite(replicates)]
     jack = (len(replicates) - 1) / len(replicates) * np.sum((replicates - replicates.mean()) ** 2) \
         if len(replicates) > 1 else np.inf
-    sigma = float(np.sqrt(jack + grid_s ** 2 / 12.0))
-    return LagEstimate(lag_s=lag, sigma_s=sigma, correlation=rho, at_edge=k in (0, len(lags) - 1),
-                       overlap_s=float(hi - lo), replicate_lags_s=[float(x) for x in replicates])
+    sigma = float(np.sqrt(jack + c.grid_s ** 2 / 12.0))
+    return LagEstimate(lag_s=float(lag + c.lags_s[0]), sigma_s=sigma, correlation=rho,
+                       at_edge=k in (0, len(steps) - 1), overlap_s=c.overlap_s,
+                       replicate_lags_s=[float(x) for x in replicates])
+
+
+def estimate_lag(partner: MotionSignal, stream: MotionSignal, window_s: float, grid_s: float,
+                 blocks: int = 8, floor_fraction: float = 0.05, max_gap_s: float = 0.25,
+                 centre_s: float = 0.0) -> LagEstimate | None:
+    """How far ``stream``'s motion trails ``partner``'s, by normalised cross-correlation.
+
+    Both signals are log-compressed, put on a common grid and correlated at every lag within
+    +-``window_s`` (Pearson over the overlapping samples, so the shrinking overlap at large lags
+    does not bias the peak). The uncertainty comes from deleting one of ``blocks`` contiguous
+    time blocks at a time and re-finding the peak: a peak carried by one burst of motion, or
+    ambiguous between two lags, shows up as a large spread. Returns None when the signals share
+    too little time to say anything. ``centre_s`` centres the search window on a lag already known
+    roughly (a coarser pair's estimate), so a signal with sharp but periodic peaks is searched
+    only in the lobe that estimate points to.
+    """
+    return peak_of(correlate(partner, stream, window_s, grid_s, blocks, floor_fraction, max_gap_s, centre_s))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -318,6 +365,11 @@ class SyncRule:
     min_correlation: float
     significance_z: float
     max_sigma_s: float = np.inf
+
+    def conclusive(self, estimate: LagEstimate | None) -> bool:
+        """A clear peak, inside the search window, stable over the episode (see ``decide``)."""
+        return (estimate is not None and estimate.correlation >= self.min_correlation and not estimate.at_edge
+                and estimate.sigma_s <= self.max_sigma_s)
 
 
 @dataclass(frozen=True)
@@ -355,7 +407,7 @@ def decide(stream: str, partner: str, estimate: LagEstimate | None, expected_lag
     offset = estimate.lag_s - expected_lag_s
     base = dict(stream=stream, partner=partner, estimate_s=offset, sigma_s=estimate.sigma_s,
                 correlation=estimate.correlation)
-    if estimate.correlation < rule.min_correlation or estimate.at_edge or estimate.sigma_s > rule.max_sigma_s:
+    if not rule.conclusive(estimate):
         if estimate.correlation < rule.min_correlation:
             why = f"peak correlation {estimate.correlation:.2f} < {rule.min_correlation}"
         elif estimate.at_edge:

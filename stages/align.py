@@ -19,6 +19,7 @@ Every episode is processed on its own, so memory is bounded by the largest episo
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -117,12 +118,36 @@ class MotionSource(StrictModel):
             (f" rows {self.image_rows}" if self.image_rows else "") + (f" while {self.gate}" if self.gate else "")
 
 
+class ClockRefinement(StrictModel):
+    """A second pair of signals of the same two streams, with a sharper but periodic correlation
+    peak: searched only around the first pair's estimate, whose lobe it refines."""
+
+    stream: MotionSource
+    partner: MotionSource
+    lag_ms: float = Field(0.0, description="known delay of this signal behind the partner's")
+    lag_tolerance_ms: float = Field(0.0, ge=0, description="how well that delay is known")
+    window_ms: float = Field(gt=0, description="+- searched around the first pair's estimate: below the "
+                                               "spacing of this signal's side peaks, above the first "
+                                               "pair's error")
+
+
 class ClockPair(StrictModel):
     stream: MotionSource = Field(description="the stream whose clock is estimated")
     partner: MotionSource = Field(description="a stream closer to the reference")
     lag_ms: float = Field(0.0, description="known delay of the stream's motion behind the partner's "
                                            "(negative: the stream leads)")
     lag_tolerance_ms: float = Field(0.0, ge=0, description="how well that delay is known")
+    refine: ClockRefinement | None = Field(None, description="signals that sharpen this pair's estimate")
+    min_correlation: float | None = Field(None, gt=0, le=1, description="this pair's own floor for the peak "
+                                                                     "correlation (default: clock_sync's)")
+
+    @model_validator(mode="after")
+    def _refinement_of_the_same_streams(self) -> "ClockPair":
+        if self.refine is not None and (self.refine.stream.name, self.refine.partner.name) != (
+                self.stream.name, self.partner.name):
+            raise ValueError(f"refine must correlate {self.stream.name} against {self.partner.name}, "
+                             f"not {self.refine.stream.name} against {self.refine.partner.name}")
+        return self
 
 
 class ClockSyncConfig(StrictModel):
@@ -374,31 +399,52 @@ def synchronise_clocks(streams: dict[str, PreparedStream], record: EpisodeRecord
         stream = streams.get(name)
         if stream is None or stream.spec.clock_domain in settled:
             continue  # absent, or its clock is already settled (the reference's, or an earlier pair's)
+        pair_rule = rule if pair.min_correlation is None else dataclasses.replace(
+            rule, min_correlation=pair.min_correlation)
         estimate, why = None, ""
+        used, note = pair, ""  # the signals the decision rests on: the pair's own or its refinement
         partner = streams.get(pair.partner.name)
         if partner is None:
             why = f"partner {pair.partner.name} absent from the raw store"
         else:
             try:
-                for src, s in ((pair.stream, stream), (pair.partner, partner)):
-                    if src.label() not in signals:
-                        signals[src.label()] = motion_signal(src, s, record, store, uuid)
-                estimate = cs.estimate_lag(signals[pair.partner.label()], signals[pair.stream.label()],
-                                           cfg.search_window_ms * 1e-3, cfg.grid_ms * 1e-3,
-                                           blocks=cfg.jackknife_blocks)
+                def curves(signal_pair, **kw):
+                    for src, s in ((signal_pair.stream, stream), (signal_pair.partner, partner)):
+                        if src.label() not in signals:
+                            signals[src.label()] = motion_signal(src, s, record, store, uuid)
+                    return cs.correlate(signals[signal_pair.partner.label()], signals[signal_pair.stream.label()],
+                                        grid_s=cfg.grid_ms * 1e-3, blocks=cfg.jackknife_blocks, **kw)
+
+                estimate = cs.peak_of(curves(pair, window_s=cfg.search_window_ms * 1e-3))
+                # The first pair's peak only has to be clear (not stable to the millisecond): its delay
+                # is known loosely anyway. The refining signals' delay is known well; of their peaks,
+                # the one in the first pair's lobe is taken (both curves are read on one grid of clock
+                # offsets around the first estimate, and summed to pick the grid point).
+                if (pair.refine is not None and estimate is not None and not estimate.at_edge
+                        and estimate.correlation >= pair_rule.min_correlation):
+                    offset = estimate.lag_s - pair.lag_ms * 1e-3
+                    window = pair.refine.window_ms * 1e-3
+                    fine = cs.peak_of(curves(pair.refine, window_s=window, centre_s=offset + pair.refine.lag_ms * 1e-3),
+                                      curves(pair, window_s=window, centre_s=offset + pair.lag_ms * 1e-3))
+                    if pair_rule.conclusive(fine):
+                        estimate, used = fine, pair.refine
+                        note = f" (refined around {offset * 1e3:+.1f} ms from {pair.stream.label()} vs " \
+                               f"{pair.partner.label()})"
+                    else:
+                        note = " (the refining signals gave no clear peak in that lobe: the first pair stands)"
             except (InputError, ValueError, KeyError) as exc:
                 why = f"signal unavailable: {exc}"
         partner_domain = record.stream(pair.partner.name).clock_domain
         p_corr, p_unc, _ = settled.get(partner_domain, (0.0, probes[partner_domain].offset_uncertainty_s, ""))
         resolution = 0.5 * max(stream.period_s, partner.period_s if partner else 0.0)
-        d = cs.decide(name, pair.partner.name, estimate, pair.lag_ms * 1e-3, pair.lag_tolerance_ms * 1e-3,
-                      resolution, probes[stream.spec.clock_domain].offset_uncertainty_s, p_corr, p_unc, rule, why)
+        d = cs.decide(name, pair.partner.name, estimate, used.lag_ms * 1e-3, used.lag_tolerance_ms * 1e-3,
+                      resolution, probes[stream.spec.clock_domain].offset_uncertainty_s, p_corr, p_unc, pair_rule, why)
         settled[stream.spec.clock_domain] = (d.correction_s, d.uncertainty_s, name)
         decided[name] = clock_of(stream, status=d.status, partner=pair.partner.name,
-                                 signals=f"{pair.stream.label()} vs {pair.partner.label()}",
-                                 expected_lag_s=pair.lag_ms * 1e-3, estimate_s=d.estimate_s, sigma_s=d.sigma_s,
+                                 signals=f"{used.stream.label()} vs {used.partner.label()}",
+                                 expected_lag_s=used.lag_ms * 1e-3, estimate_s=d.estimate_s, sigma_s=d.sigma_s,
                                  correlation=d.correlation, threshold_s=d.threshold_s, correction_s=d.correction_s,
-                                 uncertainty_s=d.uncertainty_s, reason=d.reason)
+                                 uncertainty_s=d.uncertainty_s, reason=d.reason + note)
     for name, stream in streams.items():
         domain = stream.spec.clock_domain
         if name in decided:

@@ -33,14 +33,35 @@ clock_sync:                   # residual offsets the sync probe missed, from mot
       partner: {name: action.mapped, signal: speed, column: tcp_pos}
       lag_ms: -14.0           # the mapper's 6 Hz low-pass delays mapped behind raw (12-16 ms)
       lag_tolerance_ms: 5.0
+    # The arm's position lags the targets by 56-108 ms (posture and speed change it), so TCP speed
+    # only finds the lobe; joint effort answers the targets within 56-59 ms on every operator and
+    # block, but its correlation has side peaks ~55 ms apart: it is read around the TCP estimate,
+    # with the TCP curve added to pick the peak (refine). Where effort shows no clear peak there,
+    # the TCP estimate stands with its 30 ms tolerance.
     - stream: {name: joint_state, signal: tcp_speed}
       partner: {name: action.sent, signal: speed, column: joint_target}
       lag_ms: 82.0            # position tracking lag of the controller: 56-108 ms across operators
       lag_tolerance_ms: 30.0
+      refine:
+        stream: {name: joint_state, signal: speed, column: effort}
+        partner: {name: action.sent, signal: speed, column: joint_target}
+        lag_ms: 57.0          # servo effort behind the targets: 55.7-58.7 ms (default run, 3 operators)
+        lag_tolerance_ms: 3.0
+        window_ms: 50.0       # covers the TCP estimate's error (<= 25 ms); the TCP curve picks the lobe
     - stream: {name: gripper_state, signal: speed, column: width}
       partner: {name: action.sent, signal: speed, column: gripper_target}
       lag_ms: 92.0            # finger actuator lag behind the target: 78-102 ms
       lag_tolerance_ms: 15.0
+    # The F/T sensor has no motion of its own; its wrench changes with the loads the joints carry
+    # (gravity of the tool as the wrist turns, inertia, contact), so it is read against joint effort,
+    # same instant. That correlation is weaker than a motion pair's but its true peak is stable to
+    # ~1 ms; below 0.4 (a quarter of the default run) it is not trusted: those episodes stay on the
+    # probe, with its bound, and say why (status inconclusive).
+    - stream: {name: force, signal: speed, column: wrench}
+      partner: {name: joint_state, signal: speed, column: effort}
+      lag_ms: 1.0             # measured 0-1.5 ms on the default run
+      lag_tolerance_ms: 2.0
+      min_correlation: 0.4
     - stream: {name: camera.scene, signal: image_motion}
       partner: {name: joint_state, signal: tcp_speed}
     # The lower 40% of the wrist view shows the fingers, which move while the arm stands still.
