@@ -126,6 +126,40 @@ def test_image_motion_of_rendered_frames_follows_the_speed_that_moved_them():
     assert abs(est.lag_s - delay) < 0.05 and est.correlation > 0.8  # within one frame period (50 ms)
 
 
+def test_a_search_centred_on_a_rough_estimate_finds_the_offset_and_flags_one_outside_its_window():
+    rng = np.random.default_rng(12)
+    t, pos = reaches(rng)
+    partner = cs.speed_signal(t, pos)
+    stream = cs.speed_signal(t[::2] + 0.3, pos[::2] + rng.normal(0, 1e-4, (len(t[::2]), 3)))
+    near = cs.estimate_lag(partner, stream, window_s=0.05, grid_s=0.004, centre_s=0.28)
+    assert abs(near.lag_s - 0.3) < 0.005 and not near.at_edge and near.sigma_s < 0.01
+    assert RULE.conclusive(near)
+    # Searched around the wrong place, the peak sits on the window's edge: no estimate to apply.
+    far = cs.estimate_lag(partner, stream, window_s=0.05, grid_s=0.004, centre_s=0.0)
+    assert far.at_edge and not RULE.conclusive(far)
+    assert cs.decide("s", "p", far, 0.0, 0.0, 0.005, 0.001, 0.0, 0.0, RULE).status == "inconclusive"
+
+
+def _curve(lags, peaks):
+    """A correlation curve (one row per jackknife replicate, all alike) with Gaussian peaks."""
+    row = sum(height * np.exp(-0.5 * ((lags - at) / width) ** 2) for at, height, width in peaks)
+    return cs.Correlation(lags_s=lags, corr=np.tile(row, (9, 1)), grid_s=0.004, overlap_s=10.0)
+
+
+def test_a_broad_curve_picks_the_lobe_of_a_periodic_sharp_one():
+    lags = 0.057 + np.arange(-12, 13) * 0.004  # +-48 ms around a rough estimate
+    # The sharp signal peaks at its true lag (0.057) and, higher, at a side peak one period later.
+    sharp = _curve(lags, [(0.0571, 0.80, 0.006), (0.0571 + 0.044, 0.85, 0.006)])
+    alone = cs.peak_of(sharp)
+    assert abs(alone.lag_s - 0.1011) < 0.002  # the side peak wins on its own
+    # The broad curve of a loosely known delay, ~20 ms off, says which lobe is meant.
+    broad = _curve(lags, [(0.057 - 0.020, 0.9, 0.06)])
+    picked = cs.peak_of(sharp, broad)
+    assert abs(picked.lag_s - 0.0571) < 0.001  # refined on the sharp curve, not pulled by the broad one
+    assert picked.correlation == pytest.approx(sharp.corr[-1][np.argmin(np.abs(lags - 0.0571))])
+    assert not picked.at_edge and picked.sigma_s < 0.002
+
+
 @pytest.mark.parametrize("seeds", [(4, 5), (6, 7), (8, 9), (10, 11)])
 def test_unrelated_motion_gives_no_clear_peak(seeds):
     # Two different sequences of reaches can line up by chance at some lag (one pair reaches a

@@ -23,7 +23,7 @@ from demogate.io import column_array, read_model, read_table
 from demogate.rawstore import RawStore
 from demogate.stage import load_params
 from schemas.aligned import MASK_KINDS, AlignedIndex
-from stages.align import AlignParams
+from stages.align import AlignParams, prepare_stream, synchronise_clocks
 from tests.helpers import compose_params, copy_project, run_stage
 
 SCENE_DELAY_S = 0.333   # seed 002: the encoder stamps frames a third of a second after the shutter
@@ -38,7 +38,12 @@ FAULTS = [
     {"kind": "frame_drop", "episode": 3, "stream": "camera.scene", "at_s": 4.0, "duration_s": 0.6},
     {"kind": "clock_jump", "episode": 3, "stream": "camera.scene", "at_s": 7.0, "shift_s": -0.15},
     {"kind": "frozen", "episode": 3, "stream": "joint_state", "field": "position", "at_s": 8.0, "duration_s": 0.5},
+    # Constant stamp delays on one stream each, beside the two clock delays of every episode.
+    {"kind": "clock_offset", "episode": 2, "stream": "joint_state", "shift_s": 0.1},
+    {"kind": "clock_offset", "episode": 1, "stream": "gripper_state", "shift_s": 0.12},
+    {"kind": "clock_offset", "episode": 3, "stream": "force", "shift_s": 0.08},
 ]
+FRAME_S = 1.0 / 30.0  # the accuracy asked of an applied offset: one frame period at 30 fps (33 ms)
 
 
 @pytest.fixture(scope="module")
@@ -115,6 +120,7 @@ def test_aligned_episodes_carry_values_ages_and_five_masks(tiny_project):
 
 def test_clean_episodes_estimate_no_offset_and_find_no_clock_defect(tiny_project):
     run = Run(tiny_project)
+    refined = 0
     for episode in run.index.episodes:
         for s in episode.streams:
             assert s.clock.status in ("reference", "not_significant", "not_estimated", "inconclusive"), s.clock
@@ -126,6 +132,59 @@ def test_clean_episodes_estimate_no_offset_and_find_no_clock_defect(tiny_project
         # sample for the device.
         assert abs(episode.stream("camera.scene").clock.estimate_s) < 0.025
         assert abs(episode.stream("teleop.raw").clock.estimate_s) < 0.005
+        # The controller: within a few ms where joint effort refined it, within the TCP tolerance elsewhere.
+        js = episode.stream("joint_state").clock
+        assert abs(js.estimate_s) < (0.005 if "refined" in js.reason else 0.030), js
+        refined += "refined" in js.reason
+        # The F/T sensor: near zero where its evidence is clear; elsewhere its probe's bound, and why.
+        force = episode.stream("force").clock
+        if force.status == "not_significant":
+            assert abs(force.estimate_s) < 0.003, force
+        else:
+            assert force.status == "inconclusive" and force.reason, force
+            assert force.uncertainty_s == force.probe_uncertainty_s
+    assert refined >= len(run.index.episodes) // 2
+
+
+def synchronised(project: Path, uuid: str, stream: str | None = None, delay_s: float = 0.0) -> dict:
+    """Align's clock synchronisation of one recorded episode, ``stream``'s stamps delayed by ``delay_s``
+    first (what capture_sim's clock_offset fault does to a whole episode)."""
+    cfg = load_params(AlignParams, project / "params.yaml").align
+    store = RawStore(project / "data/raw_store")
+    record, entry = store.record(uuid), store.entry(uuid)
+    streams = {spec.name: prepare_stream(record, spec, store.path(uuid, spec.file), cfg, False)
+               for spec in record.streams if spec.file in entry.files}
+    if stream is not None:
+        streams[stream].t = streams[stream].t + delay_s
+    synchronise_clocks(streams, record, store, uuid, cfg.clock_sync)
+    return streams
+
+
+# (stream, delay, how many of the tiny run's episodes must apply it). Below that count the evidence may
+# be too weak, and then nothing may be applied: the probe stands, with its bound and the reason.
+DELAYS = [
+    ("joint_state", -0.06, 3), ("joint_state", 0.1, 4), ("force", -0.05, 2), ("force", 0.08, 2),
+    ("gripper_state", 0.12, 4), ("teleop.raw", -0.04, 4), ("camera.scene", -0.2, 4), ("camera.wrist", 0.1, 4),
+]
+
+
+@pytest.mark.parametrize("stream,delay_s,at_least", DELAYS)
+def test_a_delay_on_each_stream_kind_is_estimated_within_a_frame_or_not_applied(tiny_project, monkeypatch,
+                                                                                 stream, delay_s, at_least):
+    monkeypatch.chdir(tiny_project)
+    applied, errors = 0, []
+    for uuid in RawStore(tiny_project / "data/raw_store").episode_uuids:
+        clock = synchronised(tiny_project, uuid, stream, delay_s)[stream].clock
+        if clock.status == "applied":
+            applied += 1
+            errors.append(clock.correction_s - delay_s)
+            assert abs(clock.correction_s - delay_s) < FRAME_S, clock
+        else:
+            assert clock.status in ("inconclusive", "not_significant") and clock.reason, clock
+            assert abs(clock.correction_s) < FRAME_S  # its partner's (uncorrected) clock, never a guess
+    print(f"{stream} delayed {delay_s * 1e3:+.0f} ms: applied in {applied} episodes, errors ms "
+          f"{np.round(np.array(errors) * 1e3, 1).tolist()}")
+    assert applied >= at_least
 
 
 def test_clean_masks_flag_exactly_the_scene_frames_the_link_dropped(tiny_project):
@@ -173,28 +232,34 @@ def test_summary_carries_stream_health_scalars(tiny_project):
 
 def test_unmodelled_clock_offsets_are_estimated_and_applied(fault_project):
     run = Run(fault_project)
-    errors = {"camera.scene": [], "teleop.raw": []}
+    injected = {(e.episode_uuid, inj["stream"]): inj["params"]["shift_s"] for e, inj in run.injections("clock_offset")}
+    assert {stream for _, stream in injected} == {"joint_state", "gripper_state", "force"}
+    errors: dict[str, list[float]] = {}
     for episode in run.index.episodes:
-        record = run.store.record(episode.episode_uuid)
-        frame_period = 1.0 / record.stream("camera.scene").nominal_rate_hz
-        device_period = 1.0 / record.stream("teleop.raw").nominal_rate_hz
+        uuid = episode.episode_uuid
+        expected = {"camera.scene": SCENE_DELAY_S, "teleop.raw": DEVICE_DELAY_S}
+        expected.update({stream: shift for (u, stream), shift in injected.items() if u == uuid})
         for s in episode.streams:
-            if s.stream in errors:
-                continue
-            assert s.clock.status != "applied" and s.clock.correction_s == 0.0, (s.stream, s.clock)
-        device = episode.stream("teleop.raw").clock
-        assert device.status == "applied" and abs(device.correction_s - DEVICE_DELAY_S) < device_period
-        errors["teleop.raw"].append(device.correction_s - DEVICE_DELAY_S)
+            truth = expected.get(s.stream, 0.0)
+            if s.stream in expected:
+                assert s.clock.status == "applied", (uuid, s.stream, s.clock)
+                assert abs(s.clock.correction_s - truth) < FRAME_S, (uuid, s.stream, s.clock)
+                errors.setdefault(s.stream, []).append(s.clock.correction_s - truth)
+            elif s.clock.partner in expected:
+                # A stream read against a corrected partner ends on its own clock's (zero) offset.
+                assert abs(s.clock.correction_s) < FRAME_S, (uuid, s.stream, s.clock)
+            else:
+                assert s.clock.status != "applied" and s.clock.correction_s == 0.0, (uuid, s.stream, s.clock)
         if "camera.scene" in episode.missing_streams:
             continue
         scene = episode.stream("camera.scene")
-        assert scene.clock.status == "applied" and abs(scene.clock.correction_s - SCENE_DELAY_S) < frame_period
-        errors["camera.scene"].append(scene.clock.correction_s - SCENE_DELAY_S)
         # Corrected, no frame is stamped after its own arrival; the probe's stamps alone put most there.
         assert scene.health.arrived_before_event == 0
-        table, t = run.raw(episode.episode_uuid, "camera.scene")
-        arrival = column_array(table, "t_arrival") - record.t_start
+        table, t = run.raw(uuid, "camera.scene")
+        arrival = column_array(table, "t_arrival") - run.store.record(uuid).t_start
         assert np.mean(t > arrival) > 0.5
+    # The refined controller estimate sits well inside a frame, not merely inside its 30 ms tolerance.
+    assert all(abs(e) < 0.01 for e in errors["joint_state"]), errors
     for stream, errs in errors.items():
         print(f"{stream}: offset error ms {np.round(np.array(errs) * 1e3, 1).tolist()}")
 
