@@ -22,7 +22,8 @@ because align holds one episode at a time.
     MUJOCO_GL=egl python -m benchmarks.align_throughput --project PATH   # a project with data/raw_store
     MUJOCO_GL=egl python -m benchmarks.align_throughput --build          # builds the tiny run first (~1 min)
 
-The code measured is this checkout's (``--project`` supplies data only).
+The code measured, and the align section of params.yaml it reads, are this checkout's
+(``--project`` supplies data only).
 """
 
 from __future__ import annotations
@@ -299,8 +300,9 @@ def main() -> None:
     from schemas.calibration import CalibrationRegistry
     from stages.align import AlignParams
 
-    print(f"code: {Path(demogate.__file__).parent.parent}; data: {project}")
-    cfg = load_params(AlignParams, project / "params.yaml").align
+    # The align section comes with the code it configures (this checkout's params.yaml), not with the data.
+    print(f"code and align params: {Path(demogate.__file__).parent.parent}; data: {project}")
+    cfg = load_params(AlignParams, CHECKOUT / "params.yaml").align
     store = RawStore(project / "data/raw_store")
     registry = read_model(project / "data/calibration/registry.json", CalibrationRegistry)
     results = {"recorded": measure_throughput(store, cfg, args.repeats, None),

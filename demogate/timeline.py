@@ -106,13 +106,16 @@ def _single_sample(t_src: np.ndarray, values: np.ndarray, t_query: np.ndarray) -
 
 def _interpolate(values: np.ndarray, b: _Bracket) -> np.ndarray:
     v_left = values.take(b.left, axis=0)
-    v_right = values.take(b.right, axis=0)
-    # In place: the same arithmetic as v_left + w * (v_right - v_left), one temporary fewer.
-    out = np.subtract(v_right, v_left)
+    # In place on the right samples: the same arithmetic as v_left + w * (v_right - v_left) with no
+    # further (Q, k) temporaries, whose allocation costs as much as the arithmetic on long episodes.
+    out = values.take(b.right, axis=0)
+    exact = b.exact_right if b.exact_right.any() else None
+    hits = out[exact] if exact is not None else None  # an exact hit is the sample itself, to the bit
+    out -= v_left
     out *= b.w[:, None]
     out += v_left
-    if b.exact_right.any():
-        out[b.exact_right] = v_right[b.exact_right]  # an exact hit is the sample itself, to the bit
+    if exact is not None:
+        out[exact] = hits
     if b.pad.any():
         out[b.pad] = np.nan
     return out
