@@ -19,6 +19,7 @@ Every episode is processed on its own, so memory is bounded by the largest episo
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,11 +37,11 @@ from demogate.rawstore import RawStore
 from demogate.stage import atomic_outputs, load_params, progress, run_stage
 from demogate.stream_health import stream_health
 from demogate.timeline import (
+    Resampled,
     repeated_mask,
     resample_frame_hold,
     resample_hold,
-    resample_linear,
-    resample_slerp,
+    resample_linear_and_slerp,
 )
 from demogate.video import VideoError, decode_video
 from schemas.aligned import (
@@ -119,12 +120,36 @@ class MotionSource(StrictModel):
             (f" rows {self.image_rows}" if self.image_rows else "") + (f" while {self.gate}" if self.gate else "")
 
 
+class ClockRefinement(StrictModel):
+    """A second pair of signals of the same two streams, with a sharper but periodic correlation
+    peak: searched only around the first pair's estimate, whose lobe it refines."""
+
+    stream: MotionSource
+    partner: MotionSource
+    lag_ms: float = Field(0.0, description="known delay of this signal behind the partner's")
+    lag_tolerance_ms: float = Field(0.0, ge=0, description="how well that delay is known")
+    window_ms: float = Field(gt=0, description="+- searched around the first pair's estimate: below the "
+                                               "spacing of this signal's side peaks, above the first "
+                                               "pair's error")
+
+
 class ClockPair(StrictModel):
     stream: MotionSource = Field(description="the stream whose clock is estimated")
     partner: MotionSource = Field(description="a stream closer to the reference")
     lag_ms: float = Field(0.0, description="known delay of the stream's motion behind the partner's "
                                            "(negative: the stream leads)")
     lag_tolerance_ms: float = Field(0.0, ge=0, description="how well that delay is known")
+    refine: ClockRefinement | None = Field(None, description="signals that sharpen this pair's estimate")
+    min_correlation: float | None = Field(None, gt=0, le=1, description="this pair's own floor for the peak "
+                                                                     "correlation (default: clock_sync's)")
+
+    @model_validator(mode="after")
+    def _refinement_of_the_same_streams(self) -> "ClockPair":
+        if self.refine is not None and (self.refine.stream.name, self.refine.partner.name) != (
+                self.stream.name, self.partner.name):
+            raise ValueError(f"refine must correlate {self.stream.name} against {self.partner.name}, "
+                             f"not {self.refine.stream.name} against {self.refine.partner.name}")
+        return self
 
 
 class ClockSyncConfig(StrictModel):
@@ -243,6 +268,33 @@ class PreparedStream:
     @property
     def t_corrected(self) -> np.ndarray:
         return self.t - self.correction_s
+
+    @functools.cached_property
+    def float_fields(self) -> list[tuple[str, int]]:
+        """The float columns alignment resamples, with their widths, in spec order."""
+        fields = [(f, c.width) for f, c in self.spec.columns.items() if c.dtype == "float64"]
+        if not fields:
+            raise InputError(self.file, "stream has no float column to align", field="columns")
+        return fields
+
+    @functools.cached_property
+    def float_slices(self) -> dict[str, slice]:
+        out, start = {}, 0
+        for f, width in self.float_fields:
+            out[f] = slice(start, start + width)
+            start += width
+        return out
+
+    @functools.cached_property
+    def frame_index(self) -> np.ndarray:
+        """A camera stream's video frame per row."""
+        return column_array(self.table, "frame_index", self.file)
+
+    @functools.cached_property
+    def float_values(self) -> np.ndarray:
+        """Every float column side by side, (N, total width): one block, so one gather per lookup."""
+        return np.hstack([column_array(self.table, f, self.file).reshape(len(self.t), -1)
+                          for f, _ in self.float_fields])
 
 
 def frozen_samples(table, spec: StreamSpec) -> np.ndarray:
@@ -363,31 +415,52 @@ def synchronise_clocks(streams: dict[str, PreparedStream], record: EpisodeRecord
         stream = streams.get(name)
         if stream is None or stream.spec.clock_domain in settled:
             continue  # absent, or its clock is already settled (the reference's, or an earlier pair's)
+        pair_rule = rule if pair.min_correlation is None else dataclasses.replace(
+            rule, min_correlation=pair.min_correlation)
         estimate, why = None, ""
+        used, note = pair, ""  # the signals the decision rests on: the pair's own or its refinement
         partner = streams.get(pair.partner.name)
         if partner is None:
             why = f"partner {pair.partner.name} absent from the raw store"
         else:
             try:
-                for src, s in ((pair.stream, stream), (pair.partner, partner)):
-                    if src.label() not in signals:
-                        signals[src.label()] = motion_signal(src, s, record, store, uuid)
-                estimate = cs.estimate_lag(signals[pair.partner.label()], signals[pair.stream.label()],
-                                           cfg.search_window_ms * 1e-3, cfg.grid_ms * 1e-3,
-                                           blocks=cfg.jackknife_blocks)
+                def curves(signal_pair, **kw):
+                    for src, s in ((signal_pair.stream, stream), (signal_pair.partner, partner)):
+                        if src.label() not in signals:
+                            signals[src.label()] = motion_signal(src, s, record, store, uuid)
+                    return cs.correlate(signals[signal_pair.partner.label()], signals[signal_pair.stream.label()],
+                                        grid_s=cfg.grid_ms * 1e-3, blocks=cfg.jackknife_blocks, **kw)
+
+                estimate = cs.peak_of(curves(pair, window_s=cfg.search_window_ms * 1e-3))
+                # The first pair's peak only has to be clear (not stable to the millisecond): its delay
+                # is known loosely anyway. The refining signals' delay is known well; of their peaks,
+                # the one in the first pair's lobe is taken (both curves are read on one grid of clock
+                # offsets around the first estimate, and summed to pick the grid point).
+                if (pair.refine is not None and estimate is not None and not estimate.at_edge
+                        and estimate.correlation >= pair_rule.min_correlation):
+                    offset = estimate.lag_s - pair.lag_ms * 1e-3
+                    window = pair.refine.window_ms * 1e-3
+                    fine = cs.peak_of(curves(pair.refine, window_s=window, centre_s=offset + pair.refine.lag_ms * 1e-3),
+                                      curves(pair, window_s=window, centre_s=offset + pair.lag_ms * 1e-3))
+                    if pair_rule.conclusive(fine):
+                        estimate, used = fine, pair.refine
+                        note = f" (refined around {offset * 1e3:+.1f} ms from {pair.stream.label()} vs " \
+                               f"{pair.partner.label()})"
+                    else:
+                        note = " (the refining signals gave no clear peak in that lobe: the first pair stands)"
             except (InputError, ValueError, KeyError) as exc:
                 why = f"signal unavailable: {exc}"
         partner_domain = record.stream(pair.partner.name).clock_domain
         p_corr, p_unc, _ = settled.get(partner_domain, (0.0, probes[partner_domain].offset_uncertainty_s, ""))
         resolution = 0.5 * max(stream.period_s, partner.period_s if partner else 0.0)
-        d = cs.decide(name, pair.partner.name, estimate, pair.lag_ms * 1e-3, pair.lag_tolerance_ms * 1e-3,
-                      resolution, probes[stream.spec.clock_domain].offset_uncertainty_s, p_corr, p_unc, rule, why)
+        d = cs.decide(name, pair.partner.name, estimate, used.lag_ms * 1e-3, used.lag_tolerance_ms * 1e-3,
+                      resolution, probes[stream.spec.clock_domain].offset_uncertainty_s, p_corr, p_unc, pair_rule, why)
         settled[stream.spec.clock_domain] = (d.correction_s, d.uncertainty_s, name)
         decided[name] = clock_of(stream, status=d.status, partner=pair.partner.name,
-                                 signals=f"{pair.stream.label()} vs {pair.partner.label()}",
-                                 expected_lag_s=pair.lag_ms * 1e-3, estimate_s=d.estimate_s, sigma_s=d.sigma_s,
+                                 signals=f"{used.stream.label()} vs {used.partner.label()}",
+                                 expected_lag_s=used.lag_ms * 1e-3, estimate_s=d.estimate_s, sigma_s=d.sigma_s,
                                  correlation=d.correlation, threshold_s=d.threshold_s, correction_s=d.correction_s,
-                                 uncertainty_s=d.uncertainty_s, reason=d.reason)
+                                 uncertainty_s=d.uncertainty_s, reason=d.reason + note)
     for name, stream in streams.items():
         domain = stream.spec.clock_domain
         if name in decided:
@@ -425,37 +498,49 @@ class MasterFrames:
     clock_source: str
 
 
+def resample_frames(s: PreparedStream, t: np.ndarray) -> tuple[np.ndarray, Resampled]:
+    """The video frame shown at each time ``t``: the latest exposed no later than half a period
+    after it (-1 outside the stream), and the lookup."""
+    result = resample_frame_hold(s.t_corrected, t, 0.5 * s.period_s)
+    return np.where(result.pad, -1, s.frame_index.take(np.maximum(result.index, 0))), result
+
+
+def resample_values(s: PreparedStream, t: np.ndarray, method: str) -> tuple[dict[str, np.ndarray], Resampled]:
+    """Every float column of a (non-camera) stream at times ``t``, on one lookup for the stream.
+
+    Observations are interpolated (quaternions slerped), commands held as they are, quaternions
+    included. Returns each column as (Q, width) and the lookup (ages, pad, rows used).
+    """
+    rotations = [f for f, _ in s.float_fields if f.endswith("quat")] if method == "linear" else []
+    if method == "hold":
+        result = resample_hold(s.t_corrected, s.float_values, t)
+        rotated = []
+    else:
+        kept = [s.float_values[:, cols] for f, cols in s.float_slices.items() if f not in rotations]
+        plain = s.float_values if not rotations else (np.hstack(kept) if kept else None)
+        result, rotated = resample_linear_and_slerp(
+            s.t_corrected, plain, [s.float_values[:, s.float_slices[f]] for f in rotations], t)
+    out, start = {}, 0
+    for f, width in s.float_fields:
+        if f in rotations:
+            continue
+        out[f] = result.values[:, start:start + width]  # (Q, width): views into one resampled block
+        start += width
+    out.update(zip(rotations, rotated))
+    return out, result
+
+
 def resample_stream(s: PreparedStream, master: MasterFrames, cfg: AlignConfig, columns: dict) -> StreamAlignment:
     name, t = s.spec.name, master.t
     ages = cfg.streams[name]
     method = _method(name, cfg)
-    t_src = s.t_corrected
     if name.startswith(CAMERA_PREFIX):
-        result = resample_frame_hold(t_src, t, 0.5 * s.period_s)
-        idx = column_array(s.table, "frame_index", s.file)
-        columns[f"{name}.frame_index"] = np.where(result.pad, -1, idx[np.maximum(result.index, 0)])
+        columns[f"{name}.frame_index"], result = resample_frames(s, t)
         # A frame older than half a period is not this instant's frame: an earlier one reused.
         repeated = (np.abs(np.nan_to_num(result.age)) > 0.5 * s.period_s) | repeated_mask(result.index)
     else:
-        fields = [(f, c.width) for f, c in s.spec.columns.items() if c.dtype == "float64"]
-        if not fields:
-            raise InputError(s.file, "stream has no float column to align", field="columns")
-        # All columns of a stream share its stamps: one lookup serves them all. Quaternions are
-        # slerped on their own; held commands are held as they are, quaternions included.
-        rotations = [f for f, _ in fields if f.endswith("quat")] if method == "linear" else []
-        stacked = [(f, w) for f, w in fields if f not in rotations]
-        result = None
-        if stacked:
-            values = np.hstack([column_array(s.table, f, s.file).reshape(len(t_src), -1) for f, _ in stacked])
-            result = (resample_hold if method == "hold" else resample_linear)(t_src, values, t)
-            start = 0
-            for f, w in stacked:
-                columns[f"{name}.{f}"] = result.values[:, start:start + w]  # (Q, width), as before
-                start += w
-        for f in rotations:
-            r = resample_slerp(t_src, column_array(s.table, f, s.file), t)
-            columns[f"{name}.{f}"] = r.values
-            result = result or r
+        values, result = resample_values(s, t, method)
+        columns.update({f"{name}.{f}": v for f, v in values.items()})
         rest = np.maximum(result.index, 0)
         other = np.maximum(result.neighbour if result.neighbour is not None else result.index, 0)
         # A value resting on (or interpolated from) a stuck sensor's copy is a reused value.
