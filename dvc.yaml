@@ -53,7 +53,7 @@ stages:
   gate_d:
     cmd: python -m stages.gate_d
     deps: [stages/gate_d.py, demogate/gatekit.py, demogate/imported_qa.py, demogate/validator_selftest.py, demogate/faults.py, demogate/raw_replay.py, demogate/interface_replay.py,
-           demogate/clocks.py, demogate/sim, schemas, data/aligned, data/raw_store]
+           demogate/trajectory_qa.py, demogate/clocks.py, demogate/sim, schemas, data/aligned, data/raw_store]
     params: [robot, qa]
     outs: [{reports/gates/gate_d.json: {cache: false}}]
     metrics: [{summaries/gate_d.json: {cache: false}}]

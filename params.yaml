@@ -324,6 +324,17 @@ qa:
   frozen_min_s: 0.3
   max_command_age_ms: 40.0
   watchdog_tolerance_ms: 100.0
+  straightness_window_s: 0.25
+  straightness_min_chord_mm: 5.0
+  min_straightness: 0.8
+  high_frequency_cutoff_hz: 2.0
+  max_high_frequency_rms_mm: 1.0
+  gripper_width_tolerance_mm: 2.0
+  gripper_follow_budget_s: 1.0
+  gripper_min_stroke_mm: 5.0
+  gripper_chatter_window_s: 2.0
+  gripper_chatter_max_edges: 3
+  max_transition_jump_mm: 10.0
 split:
   seed: 13
   splits:

@@ -39,10 +39,11 @@ def first_deliveries(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return {k: v[order][first] for k, v in columns.items()}
 
 
-def load_stream(path, spec) -> dict[str, np.ndarray]:
-    """seq, the event stamp and every float column of one stored stream, as first deliveries."""
+def load_stream(path, spec, extra: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """seq, the event stamp, every float column and the ``extra`` columns of one stored stream, as first
+    deliveries."""
     table = read_table(path)
-    names = ["seq", "t_event", *[c for c, col in spec.columns.items() if col.dtype == "float64"]]
+    names = ["seq", "t_event", *[c for c, col in spec.columns.items() if col.dtype == "float64"], *extra]
     return first_deliveries({n: column_array(table, n, path) for n in names})
 
 

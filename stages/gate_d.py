@@ -6,7 +6,14 @@ missing scene camera, impossible joint velocity and single-frame TCP teleports
 non-finite values in every stream, frozen sensors, joint speed and one-sample TCP
 jumps with time from the sequence number. Shadow: sent joint targets against the
 MuJoCo model's joint limits and sent-vs-measured tracking error with its estimated
-lag (seed 001's playback evaluation). Interface: every sent command serialized
+lag (seed 001's playback evaluation), sent steps beyond the joint speed limit in one command period,
+and jumps of the sent command at mode, clutch and authority transitions (no bumpless transfer).
+Trajectory quality at the native rate (``demogate.trajectory_qa``): local straightness and the
+high-frequency RMS of the measured TCP path (tremor, jitter, controller oscillation: valid but noisy,
+so conditional); gripper widths outside the gripper's range, commands the width never follows, and
+chattering commands. Shape changes need no replay: widths are fixed by the stream dictionary and ingest
+refuses a table whose column width differs (``demogate.validate``), so no such episode reaches a gate.
+Interface: every sent command serialized
 through a controller stub (round trip, units, sequence, deadline, maximum age);
 a command the recorded controller executed although the stub refuses it is a
 finding. Nothing is actuated; the model is kinematic and the stub has no link.
@@ -23,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from demogate import trajectory_qa
 from demogate.clocks import episode_times
 from demogate.gatekit import Findings, write_gate
 from demogate.imported_qa import GATE_D_NOT_APPLICABLE, is_imported, not_applicable, replay_findings
@@ -127,14 +135,122 @@ def clock_findings(episode, findings: Findings) -> None:
                           f"{s.clock.partner} and removed; the sync probe does not see this delay")
 
 
+def trajectory_quality(record, joint_state: dict, fk: ForwardKinematics, qa: QAConfig, uuid: str,
+                       findings: Findings) -> dict:
+    """Straightness and high-frequency RMS of the measured TCP path at the joint_state rate.
+
+    Conditional, not quarantine: every sample is physically possible and the commands were executed, but
+    a policy trained on tremor or controller oscillation reproduces it, so the episode is admitted with
+    the measure attached for the training set's owner to weight or filter (seed 002 dropped such demos)."""
+    q, seq = joint_state["position"], joint_state["seq"]
+    finite = np.all(np.isfinite(q), axis=1)  # non-finite samples are their own finding
+    if finite.sum() < 2:
+        return {}
+    rate = record.stream("joint_state").nominal_rate_hz
+    pos, _quat = fk.tcp_pose(trajectory_qa.on_seq_grid(seq[finite], q[finite]))
+    quality = trajectory_qa.tcp_smoothness(pos, rate, qa.straightness_window_s, qa.straightness_min_chord_mm * 1e-3,
+                                           qa.high_frequency_cutoff_hz)
+    if quality.straightness < qa.min_straightness:
+        findings.flag(uuid, Verdict.CONDITIONAL, "low_straightness",
+                      f"TCP chord/path {quality.straightness:.3f} over {quality.moving_windows} moving "
+                      f"{qa.straightness_window_s:g} s windows (limit {qa.min_straightness:g})")
+    if quality.hf_rms_mm > qa.max_high_frequency_rms_mm:
+        findings.flag(uuid, Verdict.CONDITIONAL, "high_frequency_rms",
+                      f"TCP RMS {quality.hf_rms_mm:.2f} mm above {qa.high_frequency_cutoff_hz:g} Hz "
+                      f"(limit {qa.max_high_frequency_rms_mm:g})")
+    return {"TCP straightness": round(quality.straightness, 3), "TCP HF RMS mm": round(quality.hf_rms_mm, 3)}
+
+
+def gripper_anomalies(record, gripper: dict, sent: dict, fk: ForwardKinematics, qa: QAConfig, uuid: str,
+                      findings: Findings) -> dict:
+    """Width outside the gripper's range, commanded closes/opens the width never follows, chattering commands.
+
+    All quarantine: an impossible width is a unit or calibration defect of the measurement, an unfollowed
+    command a gripper that did not do what the label says, and a chattering command a bouncing button
+    whose gripper labels would teach the policy to chatter; each needs a person to look."""
+    width = gripper["width"]
+    max_width = fk.robot.gripper_max_width_m
+    outside = trajectory_qa.width_out_of_range(width, max_width, qa.gripper_width_tolerance_mm * 1e-3)
+    if outside.size:
+        findings.flag(uuid, Verdict.QUARANTINE, "gripper_width_out_of_range",
+                      f"gripper_state.width: {outside.size} samples outside [0, {max_width * 1e3:.0f}] mm from row "
+                      f"{outside[0]} (e.g. {width[outside[0]] * 1e3:.1f} mm)")
+    t_sent = episode_times(record, sent["t_event"], record.stream("action.sent").clock_domain)
+    t_width = episode_times(record, gripper["t_event"], record.stream("gripper_state").clock_domain)
+    edges = trajectory_qa.gripper_edges(t_sent, sent["gripper_target"])
+    stuck = trajectory_qa.unfollowed_edges(edges, t_width, width, qa.gripper_follow_budget_s,
+                                           qa.gripper_min_stroke_mm * 1e-3)
+    if stuck:
+        findings.flag(uuid, Verdict.QUARANTINE, "gripper_stuck",
+                      f"{len(stuck)} of {len(edges)} commanded closes/opens not followed by "
+                      f"{qa.gripper_min_stroke_mm:g} mm within {qa.gripper_follow_budget_s:g} s; first: "
+                      f"{stuck[0].direction} at {stuck[0].t:.2f} s")
+    busiest, at = trajectory_qa.busiest_window(edges, qa.gripper_chatter_window_s)
+    if busiest > qa.gripper_chatter_max_edges:
+        findings.flag(uuid, Verdict.QUARANTINE, "gripper_chatter",
+                      f"{busiest} commanded closes/opens within {qa.gripper_chatter_window_s:g} s from {at:.2f} s "
+                      f"(limit {qa.gripper_chatter_max_edges})")
+    return {"gripper commands": len(edges)}
+
+
+def mode_transitions(record, teleop: dict) -> list[tuple[str, float]]:
+    """Named transitions on the episode timeline: device mode and clutch changes, and authority transitions."""
+    t = episode_times(record, teleop["t_event"], record.stream("teleop.raw").clock_domain)
+    out = []
+    for column, label in (("mode", "device mode"), ("clutch", "clutch")):
+        values = teleop[column]
+        for i in np.flatnonzero(values[1:] != values[:-1]) + 1:
+            out.append((f"{label} {values[i - 1]}->{values[i]}", float(t[i])))
+    for a in record.authority_transitions:
+        source = a.from_state.value if a.from_state is not None else "start"
+        out.append((f"authority {source}->{a.to_state.value}", a.t_event - record.t_start))
+    return sorted(out, key=lambda item: item[1])
+
+
+def shadow_discontinuities(record, sent: dict, teleop: dict | None, fk: ForwardKinematics, qa: QAConfig, uuid: str,
+                           findings: Findings) -> dict:
+    """Sent steps the joint speed limit cannot cover in one command period, and jumps at transitions.
+
+    Quarantine: the controller would saturate (or, at a transition, lurch), so the robot did not execute
+    the recorded action and the label no longer describes the motion."""
+    q, seq = sent["joint_target"], sent["seq"]
+    finite = np.all(np.isfinite(q), axis=1)
+    q, seq, t_event = q[finite], seq[finite], sent["t_event"][finite]
+    if len(q) < 2:
+        return {}
+    rate = record.stream("action.sent").nominal_rate_hz
+    speed_fraction = trajectory_qa.step_speed(q, seq, rate) / fk.max_joint_velocity
+    too_far = np.flatnonzero(speed_fraction.max(axis=1) > 1.0)
+    if too_far.size:
+        worst = int(np.argmax(speed_fraction.max(axis=1)))
+        joint = int(np.argmax(speed_fraction[worst]))
+        findings.flag(uuid, Verdict.QUARANTINE, "sent_discontinuity",
+                      f"{too_far.size} sent steps beyond the joint speed limit in one command period; worst "
+                      f"{fk.joint_names[joint]} {speed_fraction[worst, joint]:.1f}x its limit at row {worst + 1}")
+    row = {"peak sent step / speed limit": round(float(speed_fraction.max()), 3)}
+    if teleop is None:
+        return row
+    pos, _quat = fk.tcp_pose(q)
+    t_sent = episode_times(record, t_event, record.stream("action.sent").clock_domain)
+    jumps = trajectory_qa.transition_jumps(pos, t_sent, mode_transitions(record, teleop))
+    bumps = [j for j in jumps if j.jump_mm > qa.max_transition_jump_mm]
+    for j in bumps:
+        findings.flag(uuid, Verdict.QUARANTINE, "transition_jump",
+                      f"sent command jumps {j.jump_mm:.0f} mm at {j.name} ({j.t:.2f} s, sent row {j.row}; "
+                      f"limit {qa.max_transition_jump_mm:g})")
+    row["peak transition jump mm"] = round(max((j.jump_mm for j in jumps), default=0.0), 2)
+    return row
+
+
 def replay_raw(store: RawStore, uuid: str, fk: ForwardKinematics, qa: QAConfig, findings: Findings) -> dict:
-    """Native-rate offline replay and interface replay of one stored episode."""
+    """Native-rate offline replay, shadow discontinuities and interface replay of one stored episode."""
     record = store.record(uuid)
     row = {"episode": uuid[:8]}
     streams = {}
     for spec in store.stored_streams(uuid, record):  # a missing modality is ingest's finding, not a replay's
         path = store.path(uuid, spec.file)
-        streams[spec.name] = columns = load_stream(path, spec)
+        extra = ("mode", "clutch") if spec.name == "teleop.raw" else ()
+        streams[spec.name] = columns = load_stream(path, spec, extra)
         min_frozen = max(qa.frozen_min_samples, int(round(qa.frozen_min_s * spec.nominal_rate_hz)))
         for f in non_finite(spec.name, columns, spec) + frozen(spec.name, columns, spec, min_frozen):
             findings.flag(uuid, Verdict.QUARANTINE, f.code, f.detail)
@@ -143,7 +259,13 @@ def replay_raw(store: RawStore, uuid: str, fk: ForwardKinematics, qa: QAConfig, 
         for f in joint_motion(streams["joint_state"], js.nominal_rate_hz, fk, qa.max_joint_speed_rad_s,
                               qa.teleport_mm * 1e-3):
             findings.flag(uuid, Verdict.QUARANTINE, f"{f.code}_native_rate", f.detail)
+        row.update(trajectory_quality(record, streams["joint_state"], fk, qa, uuid, findings))
+    if "gripper_state" in streams and "action.sent" in streams:
+        row.update(gripper_anomalies(record, streams["gripper_state"], streams["action.sent"], fk, qa, uuid,
+                                     findings))
     if "action.sent" in streams:
+        row.update(shadow_discontinuities(record, streams["action.sent"], streams.get("teleop.raw"), fk, qa, uuid,
+                                          findings))
         sent = streams["action.sent"]  # already read above: seq, t_event and every float column
         t_ack_host = episode_times(record, sent["t_ack"], "controller") + record.t_start
         interface = replay_interface(sent, t_ack_host, qa.max_command_age_ms * 1e-3)
@@ -170,6 +292,11 @@ REPLAY_FIXTURES = [
             lambda d: {"kind": "teleport", "field": "position", "channel": 0, "offset": 0.3} | mid(d)),
     Fixture("velocity_spike", "joint_state", "impossible_velocity_native_rate",
             lambda d: {"kind": "velocity_spike", "field": "position", "channel": 1, "offset": 0.2} | mid(d, 1.0)),
+    Fixture("sent_jump", "action.sent", "sent_discontinuity",
+            lambda d: {"kind": "velocity_spike", "field": "joint_target", "channel": 1, "offset": 0.2} | mid(d, 1.0)),
+    # Frozen from early on through the end: the commanded close and open both find the width held.
+    Fixture("stuck_gripper", "gripper_state", "gripper_stuck",
+            lambda d: {"kind": "frozen", "field": "width", "at_s": float(np.round(0.1 * d, 3))}),
 ]
 
 

@@ -15,3 +15,20 @@ frozen_min_samples: 5              # identical consecutive samples of a noisy se
 frozen_min_s: 0.3
 max_command_age_ms: 40.0           # interface replay: a command older than this at the controller is stale
 watchdog_tolerance_ms: 100.0      # a watchdog event belongs to a run of missed deadlines within this
+# Trajectory quality of the measured TCP path at the joint_state rate (seed 002 Sec. V-C: local straightness
+# >= 0.80 over 0.25 s, high-frequency RMS < 1 mm above ~2 Hz). Default run, 12 clean episodes of three
+# operators: straightness 0.959-0.990, RMS 0.18-0.45 mm (op_bob's 0.6 mm tremor is the highest).
+straightness_window_s: 0.25
+straightness_min_chord_mm: 5.0     # a window moving less is a hold: its chord is noise, not motion
+min_straightness: 0.80
+high_frequency_cutoff_hz: 2.0
+max_high_frequency_rms_mm: 1.0
+# Gripper (clean default run: widths 18.0-80.05 mm of the Panda's 80, every command followed within 0.1 s).
+gripper_width_tolerance_mm: 2.0    # beyond [0, max width] by more than this is a sensor or unit defect
+gripper_follow_budget_s: 1.0       # a close/open the width has not followed by this stroke in this time: stuck
+gripper_min_stroke_mm: 5.0
+gripper_chatter_window_s: 2.0      # more commanded closes/opens than this inside the window: chattering
+gripper_chatter_max_edges: 3       # close-open-close (a regrasp) is still a demonstration
+# Shadow replay: the sent TCP path's jump at a mode, clutch or authority transition beyond its local step
+# (clean default run: at most 3.3 mm at a transition, 4.0 mm at any command).
+max_transition_jump_mm: 10.0
