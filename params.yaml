@@ -327,7 +327,7 @@ qa:
   straightness_window_s: 0.25
   straightness_min_chord_mm: 5.0
   min_straightness: 0.8
-  high_frequency_cutoff_hz: 2.0
+  high_frequency_cutoff_hz: 3.0
   max_high_frequency_rms_mm: 1.0
   gripper_width_tolerance_mm: 2.0
   gripper_follow_budget_s: 1.0

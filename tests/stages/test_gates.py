@@ -5,9 +5,13 @@ import json
 import numpy as np
 import pyarrow.parquet as pq
 
+from demogate.clocks import episode_times
 from demogate.io import read_model, table_from_columns
+from demogate.raw_replay import load_stream
+from demogate.rawstore import RawStore
 from schemas.common import Verdict
 from schemas.gates import GateReport
+from stages.gate_d import mode_transitions
 from tests.helpers import run_stage
 
 
@@ -180,6 +184,95 @@ def test_gate_d_finds_commands_executed_past_their_deadline(project_copy):
     run_stage(project_copy, "gate_d")
     codes = {r.code for r in _report(project_copy, "d").verdict_of(victim).reasons}
     assert "refused_command_executed" in codes
+
+
+TRAJECTORY_CODES = {"low_straightness", "high_frequency_rms", "gripper_width_out_of_range", "gripper_stuck",
+                    "gripper_chatter", "sent_discontinuity", "transition_jump"}
+
+
+def test_clean_run_has_no_trajectory_gripper_or_shadow_findings(tiny_project):
+    report = _report(tiny_project, "d")
+    assert not TRAJECTORY_CODES & _codes(report)
+    for row in report.tables["raw_replay"]:
+        assert row["TCP straightness"] >= 0.9 and row["TCP HF RMS mm"] < 0.5
+        assert row["gripper commands"] >= 2 and row["peak sent step / speed limit"] < 0.6
+        assert row["peak transition jump mm"] < 5.0
+    selftest = {c.name: c.passed for c in report.checks if c.name.startswith("validator_selftest.")}
+    assert selftest["validator_selftest.sent_jump"] and selftest["validator_selftest.stuck_gripper"]
+
+
+def test_gate_d_marks_a_trembling_path_conditional(project_copy):
+    def tremble(columns):
+        q = columns["position"]
+        t = np.arange(len(q)) / 100.0
+        q[:, 0] += 0.01 * np.sin(2 * np.pi * 12.0 * t)  # ~5 mm at the TCP, 12 Hz: far above a hand's motion
+    victim = _rewrite_stored_stream(project_copy, "joint_state.parquet", tremble)
+    run_stage(project_copy, "gate_d")
+    verdict = _report(project_copy, "d").verdict_of(victim)
+    assert {r.code for r in verdict.reasons} == {"low_straightness", "high_frequency_rms"}
+    assert verdict.verdict == Verdict.CONDITIONAL
+
+
+def test_gate_d_finds_an_impossible_width_and_a_chattering_command(project_copy):
+    def widen(columns):
+        columns["width"][20:23] = 0.095  # a Panda opens 80 mm
+
+    def chatter(columns):
+        g = columns["gripper_target"]
+        g[100:160] = (np.arange(60) // 8) % 2  # open/close every 0.16 s for 1.2 s
+    victim = _rewrite_stored_stream(project_copy, "gripper_state.parquet", widen)
+    _rewrite_stored_stream(project_copy, "action.sent.parquet", chatter)
+    run_stage(project_copy, "gate_d")
+    verdict = _report(project_copy, "d").verdict_of(victim)
+    reasons = {r.code: r.detail for r in verdict.reasons}
+    assert {"gripper_width_out_of_range", "gripper_chatter"} <= set(reasons)
+    assert "3 samples" in reasons["gripper_width_out_of_range"]
+    assert verdict.verdict == Verdict.QUARANTINE
+
+
+def test_gate_d_finds_a_gripper_that_never_follows_its_command(project_copy):
+    def hold_open(columns):
+        w = columns["width"]
+        # Still noisy (not a frozen sensor), but open throughout: the close and the open are never followed.
+        w[:] = 0.08 - np.abs(np.random.default_rng(3).normal(0, 2e-4, len(w)))
+    victim = _rewrite_stored_stream(project_copy, "gripper_state.parquet", hold_open)
+    run_stage(project_copy, "gate_d")
+    reasons = {r.code: r.detail for r in _report(project_copy, "d").verdict_of(victim).reasons}
+    assert set(reasons) == {"gripper_stuck"} and reasons["gripper_stuck"].startswith("2 of 2")
+
+
+def _first_mode_change(project):
+    """Episode time of the first episode's first device-mode change, from its stored teleop.raw."""
+    store = RawStore(project / "data/raw_store")
+    uuid = store.manifest.episodes[0].episode_uuid
+    record = store.record(uuid)
+    spec = record.stream("teleop.raw")
+    teleop = load_stream(store.path(uuid, spec.file), spec, ("mode", "clutch"))
+    name, t = next(item for item in mode_transitions(record, teleop) if item[0].startswith("device mode"))
+    return record, name, t
+
+
+def test_gate_d_finds_a_sent_jump_at_a_mode_transition(project_copy):
+    record, name, t_transition = _first_mode_change(project_copy)
+
+    def bump(columns):
+        row = int(np.searchsorted(episode_times(record, columns["t_event"], "host"), t_transition))
+        # 0.025 rad on the shoulder in one 20 ms period is within its 2 rad/s limit, but ~15 mm at the TCP.
+        columns["joint_target"][row:, 1] += 0.025
+    victim = _rewrite_stored_stream(project_copy, "action.sent.parquet", bump)
+    run_stage(project_copy, "gate_d")
+    reasons = {r.code: r.detail for r in _report(project_copy, "d").verdict_of(victim).reasons}
+    assert "transition_jump" in reasons and name in reasons["transition_jump"]
+    assert "sent_discontinuity" not in reasons
+
+
+def test_gate_d_finds_a_sent_step_beyond_the_joint_speed_limit(project_copy):
+    def leap(columns):
+        columns["joint_target"][50:, 3] += 0.1  # 0.1 rad in 20 ms: 5 rad/s against a 2 rad/s limit
+    victim = _rewrite_stored_stream(project_copy, "action.sent.parquet", leap)
+    run_stage(project_copy, "gate_d")
+    reasons = {r.code: r.detail for r in _report(project_copy, "d").verdict_of(victim).reasons}
+    assert "sent_discontinuity" in reasons and "worst joint4" in reasons["sent_discontinuity"]
 
 
 def test_gate_b_reconstructs_the_timeline_and_rejects_a_command_with_the_wrong_owner(project_copy):
