@@ -16,7 +16,7 @@ from schemas.gates import GateReport
 EXPECTED = {
     "a": {"sign_flip", "channel_permutation"},
     "b": {"reorder", "clock_offset", "frame_drop"},
-    "d": {"nan", "inf", "frozen", "teleport", "velocity_spike"},
+    "d": {"nan", "inf", "frozen", "teleport", "velocity_spike", "sent_jump", "stuck_gripper"},
 }
 
 
