@@ -142,7 +142,7 @@ def busiest_window(edges: list[GripperEdge], window_s: float) -> tuple[int, floa
     """(largest number of edges inside any window of ``window_s``, the time that window starts)."""
     times = np.array([e.t for e in edges])
     best, at = 0, float("nan")
-    for i, t0 in enumerate(times):
+    for t0 in times:
         count = int(np.sum((times >= t0) & (times < t0 + window_s)))
         if count > best:
             best, at = count, float(t0)

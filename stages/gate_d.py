@@ -158,7 +158,9 @@ def trajectory_quality(record, joint_state: dict, fk: ForwardKinematics, qa: QAC
         findings.flag(uuid, Verdict.CONDITIONAL, "high_frequency_rms",
                       f"TCP RMS {quality.hf_rms_mm:.2f} mm above {qa.high_frequency_cutoff_hz:g} Hz "
                       f"(limit {qa.max_high_frequency_rms_mm:g})")
-    return {"TCP straightness": round(quality.straightness, 3), "TCP HF RMS mm": round(quality.hf_rms_mm, 3)}
+    # NaN (never moved enough, or too short to filter) is written as null: the report is strict JSON.
+    return {"TCP straightness": None if np.isnan(quality.straightness) else round(quality.straightness, 3),
+            "TCP HF RMS mm": None if np.isnan(quality.hf_rms_mm) else round(quality.hf_rms_mm, 3)}
 
 
 def gripper_anomalies(record, gripper: dict, sent: dict, fk: ForwardKinematics, qa: QAConfig, uuid: str,

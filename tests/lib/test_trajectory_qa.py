@@ -1,4 +1,4 @@
-"""Trajectory quality, gripper anomalies and shadow discontinuities: each measure on its defect and on a clean signal."""
+"""Trajectory quality, gripper anomalies and shadow discontinuities: each measure on its defect and on a clean case."""
 
 import numpy as np
 import pytest
