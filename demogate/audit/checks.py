@@ -7,6 +7,7 @@ runner lists it as skipped. Thresholds are module constants so a report can quot
 from __future__ import annotations
 
 import hashlib
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -45,8 +46,16 @@ FROZEN_FRACTION = 0.5
 MIN_FRAMES_FOR_MOTION = 8
 # Fraction of all frames at a dimension's extreme value above which it looks clipped.
 SATURATED_FRACTION = 0.2
-# A step is a spike when it exceeds this many times both its neighbours' median step and the episode's.
+# A step is a spike when it exceeds this many times both its neighbours' median step and the episode's
+# typical moving step: the SPIKE_SCALE_QUANTILE of its steps. A teleoperated joint moves in bursts between
+# rests, so the median step is a resting one; the upper quartile is the joint's own speed when it moves
+# (clean releases peak at 3.9x it, a one-frame teleport at 150x, the SO-100 action wrap-around at 10x).
 SPIKE_FACTOR = 8.0
+SPIKE_SCALE_QUANTILE = 0.75
+# With a robot model, a joint step is a spike only when it is also beyond what the joint can move in the
+# step's time: this many times its velocity limit. Teleoperated joints accelerating from rest step far above
+# their median step, well within physics (clean releases peak at 0.7x the limit); a teleport does not.
+VELOCITY_LIMIT_SLACK = 1.5
 # Action-vs-state response: a correlation below -this is a sign flip; a channel whose unexplained variance
 # against another state dimension is under this fraction of that against its own is a permutation.
 SIGN_FLIP_CORRELATION = 0.5
@@ -58,6 +67,16 @@ SCALE_RATIO = 5.0
 JOINT_LIMIT_MARGIN = 0.05
 # stats.json vs recomputed statistics: allowed difference as a fraction of the feature's range.
 STATS_TOLERANCE = 1e-3
+# LeRobot's writer takes the variance as mean(x^2) - mean(x)^2 in float32, running over batches: a
+# constant column gets a std of ~sqrt(ulps * x^2), not 0. Allowed variance difference as a fraction of
+# mean(x^2) (clean releases reach 1e-5, about 80 float32 ulps).
+VARIANCE_ROUNDING = 2e-5
+# Slack (m) around the robot model's gripper opening, so a gripper at its end stop is not a finding.
+GRIPPER_RANGE_MARGIN = 0.005
+# Dimension names that mark a gripper (or its fingers' opening), whose command is an open/close target.
+GRIPPER_NAME_PARTS = ("gripper", "finger", "width")
+# Feature names that mark a mask or flag column: False almost everywhere in clean data, by design.
+FLAG_NAME_PARTS = ("mask", "_is_pad", "flag")
 
 
 @dataclass(frozen=True)
@@ -69,6 +88,7 @@ class RobotLimits:
     lower: np.ndarray
     upper: np.ndarray
     max_velocity: np.ndarray  # rad/s
+    gripper_max_width: float | None = None  # m, the fingers' full opening
 
 
 @dataclass(frozen=True)
@@ -98,6 +118,77 @@ def _need_episodes(ds: AuditDataset) -> None:
 
 def _feature_episodes(ds: AuditDataset, key: str) -> list[Episode]:
     return [ep for _, ep in sorted(ds.episodes.items()) if key in ep.features]
+
+
+def _dimension_names(feature: dict) -> list[str] | None:
+    """A feature's per-dimension names: a list, or LeRobot v2's ``{"motors": [...]}`` with one list."""
+    names = feature.get("names")
+    if isinstance(names, dict) and len(names) == 1:
+        names = next(iter(names.values()))
+    if isinstance(names, list) and len(names) == feature_width(feature) and all(isinstance(n, str) for n in names):
+        return names
+    return None
+
+
+@dataclass(frozen=True)
+class DimensionRoles:
+    """Which dimensions of an arm feature are joints and which the gripper; other dimensions are neither.
+
+    ``joints`` lists dimensions in the robot model's joint order when there is a model, so ``joints[j]``
+    holds the model's joint j.
+    """
+
+    joints: list[int]
+    gripper: list[int]
+
+
+def dimension_roles(ds: AuditDataset, key: str, robot: RobotLimits | None) -> DimensionRoles:
+    """Joints: dimensions named like the model's joints, else the first ``dof`` that are not a gripper.
+
+    Gripper: a name holding "gripper", "finger" or "width", or without names, the dimensions beyond the
+    model's joints. Without a model, every dimension not named as a gripper counts as a joint.
+    """
+    feature = ds.features.get(key) or {}
+    width = feature_width(feature)
+    names = _dimension_names(feature)
+    if names is None:
+        dof = len(robot.joint_names) if robot else width
+        return DimensionRoles(joints=list(range(min(dof, width))), gripper=list(range(dof, width)))
+    lowered = [n.lower() for n in names]
+    gripper = [i for i, n in enumerate(lowered) if any(p in n for p in GRIPPER_NAME_PARTS)]
+    others = [i for i in range(width) if i not in gripper]
+    if robot is None:
+        return DimensionRoles(joints=others, gripper=gripper)
+    by_name = {n: i for i, n in enumerate(lowered)}
+    named = [by_name.get(j.lower()) for j in robot.joint_names]
+    if all(i is not None for i in named):
+        return DimensionRoles(joints=named, gripper=gripper)
+    # Names of another convention (e.g. "panda_joint1"): the model's joints are the first non-gripper dims.
+    return DimensionRoles(joints=others[:len(robot.joint_names)], gripper=gripper)
+
+
+def _gripper_dims(ds: AuditDataset, key: str, robot: RobotLimits | None) -> list[int]:
+    """Gripper dimensions of any feature: by position only in the arm's state and action, else by name."""
+    if key in (STATE, ACTION):
+        return dimension_roles(ds, key, robot).gripper
+    names = _dimension_names(ds.features.get(key) or {}) or []
+    return [i for i, n in enumerate(names) if any(p in n.lower() for p in GRIPPER_NAME_PARTS)]
+
+
+def is_flag_feature(key: str, feature: dict) -> bool:
+    """Boolean masks, ``*_is_pad`` and flag columns: all False in clean data is their normal state."""
+    name = key.lower()
+    return feature.get("dtype") == "bool" or any(p in name for p in FLAG_NAME_PARTS)
+
+
+def is_code_feature(feature: dict) -> bool:
+    """Integer columns (mode codes, indices): constant over an episode by design, not a stalled sensor."""
+    return str(feature.get("dtype", "")).startswith(("int", "uint"))
+
+
+def is_policy_feature(key: str) -> bool:
+    """Observations and actions are what a policy reads and imitates; other columns are bookkeeping."""
+    return key == ACTION or key.startswith("observation.")
 
 
 # ------------------------------------------------------------------------------------------------ structure
@@ -377,41 +468,54 @@ def _longest_constant_run(values: np.ndarray) -> int:
     return best + 1 if len(values) else 0
 
 
+def _watched_for_stalls(ds: AuditDataset, key: str) -> bool:
+    """Masks, flags and integer codes hold one value for long stretches by design: only measurements count."""
+    feature = ds.features.get(key) or {}
+    return not (is_flag_feature(key, feature) or is_code_feature(feature))
+
+
 def check_frozen(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
-    """A feature repeating the same row for most of an episode (a stalled publisher), and dead dimensions."""
+    """A feature repeating the same row for most of an episode (a stalled publisher), and dead dimensions.
+
+    Masks, flags and integer codes are not looked at. On observations and actions a stall is a warning; on
+    other columns (diagnostics that may well be constant, like a bound or a zero correction) only a note.
+    """
     _need_episodes(ds)
     findings = []
     for ep, rows in sorted(ds.episodes.items()):
         for key, values in rows.features.items():
-            if len(values) < MIN_FRAMES_FOR_MOTION:
+            if len(values) < MIN_FRAMES_FOR_MOTION or not _watched_for_stalls(ds, key):
                 continue
             run = _longest_constant_run(values)
             if run >= FROZEN_FRACTION * len(values):
-                findings.append(Finding("values.frozen", Severity.WARNING, f"the same value for {run} of "
-                                        f"{len(values)} frames", file=rows.data_file, episode=ep, feature=key,
+                findings.append(Finding("values.frozen", Severity.WARNING if is_policy_feature(key) else
+                                        Severity.INFO, f"the same value for {run} of {len(values)} frames",
+                                        file=rows.data_file, episode=ep, feature=key,
                                         evidence={"longest_run": run, "frames": len(values)}))
     for key in ds.numeric_features():
         episodes = _feature_episodes(ds, key)
-        if len(episodes) < 2:
+        if len(episodes) < 2 or not _watched_for_stalls(ds, key):
             continue
         values = np.concatenate([e.features[key] for e in episodes])
         with np.errstate(invalid="ignore"):
             dead = np.flatnonzero(np.nanmax(values, axis=0) == np.nanmin(values, axis=0))
-        live = np.setdiff1d(np.arange(values.shape[1]), dead)
+        # A gripper resting on its end stop is what a gripper does: only the other live dimensions count.
+        bounded = set(_gripper_dims(ds, key, ctx.robot))
+        live = [int(j) for j in np.setdiff1d(np.arange(values.shape[1]), dead) if int(j) not in bounded]
         with np.errstate(invalid="ignore"):
             at_max = (values == np.nanmax(values, axis=0)).mean(0)
             at_bound = np.maximum(at_max, (values == np.nanmin(values, axis=0)).mean(0))
-        pinned = [int(j) for j in live if at_bound[j] >= SATURATED_FRACTION]
+        pinned = [j for j in live if at_bound[j] >= SATURATED_FRACTION]
         if pinned:
-            # A note, not a warning: holding a waypoint or a gripper end stop looks the same without limits.
+            # A note, not a warning: holding a waypoint or an end stop looks the same without limits.
             findings.append(Finding("values.saturated", Severity.INFO, f"dimension(s) {pinned} sit on their "
                                     f"extreme value in >= {SATURATED_FRACTION:.0%} of frames (clipped?)", feature=key,
                                     evidence={"dims": pinned,
                                               "fraction": [round(float(at_bound[j]), 3) for j in pinned]}))
         if len(dead):
-            findings.append(Finding("values.dead_dimension", Severity.WARNING, f"dimension(s) {dead.tolist()} hold "
-                                    "one constant value in every episode", feature=key,
-                                    evidence={"dims": dead.tolist()}))
+            findings.append(Finding("values.dead_dimension", Severity.WARNING if is_policy_feature(key) else
+                                    Severity.INFO, f"dimension(s) {dead.tolist()} hold one constant value in "
+                                    "every episode", feature=key, evidence={"dims": dead.tolist()}))
     return findings
 
 
@@ -423,14 +527,30 @@ def _neighbour_median(steps: np.ndarray) -> np.ndarray:
     return np.median(sides, axis=-1)
 
 
+def _velocity_step_limits(ds: AuditDataset, roles: DimensionRoles, robot: RobotLimits | None) -> np.ndarray | None:
+    """Per joint dimension (in ``roles.joints`` order), the largest step one period allows, with slack."""
+    fps = ds.fps
+    if robot is None or not fps or len(roles.joints) != len(robot.joint_names):
+        return None
+    return VELOCITY_LIMIT_SLACK * robot.max_velocity / fps
+
+
 def check_spikes(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
-    """Teleports and velocity spikes: a step far beyond the episode's typical speed (gaps excluded)."""
+    """Teleports and velocity spikes in the joints: a step far beyond its neighbours' and the episode's
+    typical step (gaps excluded) and, with a robot model, beyond what the joint's velocity limit allows.
+
+    Gripper dimensions are left out: an open/close command, and the fingers following it, step by design.
+    """
     _need_episodes(ds)
     fps = ds.fps
     findings = []
     for key in (k for k in (STATE, ACTION) if k in ds.numeric_features()):
+        roles = dimension_roles(ds, key, ctx.robot)
+        if not roles.joints:
+            continue
+        physical = _velocity_step_limits(ds, roles, ctx.robot)
         for rows in _feature_episodes(ds, key):
-            values = rows.features[key]
+            values = rows.features[key][:, roles.joints]
             if len(values) < MIN_FRAMES_FOR_MOTION or not np.all(np.isfinite(values)):
                 continue
             steps = np.abs(np.diff(values, axis=0))
@@ -438,19 +558,25 @@ def check_spikes(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
                 # Speed per period, so a genuine drop's long step is not called a spike.
                 steps = steps / np.clip(np.diff(rows.timestamp) * fps, 1.0, None)[:, None]
             median = np.median(steps, axis=0)
-            # Against the neighbouring steps, not the episode's: a robot that rests, then moves, is not spiking.
-            limit = SPIKE_FACTOR * np.maximum(_neighbour_median(steps), median)
-            # Dimensions that mostly hold still (a gripper command) step legitimately: only moving ones count.
+            # Against the neighbouring steps too: a robot that moves faster for a while is not spiking.
+            limit = SPIKE_FACTOR * np.maximum(_neighbour_median(steps),
+                                              np.quantile(steps, SPIKE_SCALE_QUANTILE, axis=0))
+            if physical is not None:
+                # Far above the typical step but within what the joint can do is a fast move, not a defect.
+                limit = np.maximum(limit, physical)
+            # Dimensions that mostly hold still step legitimately when they do move: only moving ones count.
             moving = median > 0
             spiking = (steps > limit) & moving
             frames = np.flatnonzero(spiking.any(axis=1))
             if len(frames):
-                dims = np.flatnonzero(spiking.any(axis=0)).tolist()
+                dims = [roles.joints[j] for j in np.flatnonzero(spiking.any(axis=0))]
                 worst = float((steps[spiking] / limit[spiking]).max())
-                findings.append(Finding("motion.spike", Severity.ERROR, f"{len(frames)} step(s) beyond "
-                                        f"{SPIKE_FACTOR:g}x the dimension's median step in dim(s) {dims}; first "
-                                        f"into frame {frames[0] + 1}", file=rows.data_file, episode=rows.index,
-                                        feature=key,
+                beyond = f"{SPIKE_FACTOR:g}x the dimension's typical step" + (
+                    f" and {VELOCITY_LIMIT_SLACK:g}x {ctx.robot.name}'s joint velocity limit" if physical is not None
+                    else "")
+                findings.append(Finding("motion.spike", Severity.ERROR, f"{len(frames)} step(s) beyond {beyond} in "
+                                        f"dim(s) {dims}; first into frame {frames[0] + 1}", file=rows.data_file,
+                                        episode=rows.index, feature=key,
                                         evidence={"frames": (frames + 1).tolist()[:20], "dims": dims,
                                                   "worst_step_over_limit": round(worst, 2)}))
     return findings
@@ -502,11 +628,17 @@ def check_action_state(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
     names_s, names_a = feats[STATE].get("names"), feats[ACTION].get("names")
     if isinstance(names_s, list) and isinstance(names_a, list) and names_s != names_a:
         raise CheckNotApplicable(f"{STATE} and {ACTION} name different channels")
+    # Joints only: a gripper's state (an opening) answers its command (an open/close target) in other units
+    # and the other way round, by design.
+    joints = dimension_roles(ds, STATE, ctx.robot).joints
+    if not joints:
+        raise CheckNotApplicable(f"{STATE} has no joint dimensions")
     findings = []
     for rows in _feature_episodes(ds, STATE):
         action, state = rows.features.get(ACTION), rows.features[STATE]
         if action is None or len(state) < 2 * MIN_FRAMES_FOR_MOTION:
             continue
+        action, state = action[:, joints], state[:, joints]
         if not (np.all(np.isfinite(action)) and np.all(np.isfinite(state))):
             continue
         corr = _best_lag_correlation(action, state)
@@ -527,36 +659,41 @@ def check_action_state(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
         live = np.r_[True, np.any(np.diff(action, axis=0) != 0, axis=1)]
         scale = np.std(action[live], axis=0) / (np.std(state[live], axis=0) + 1e-12)
         mismatched = [int(i) for i in np.flatnonzero(moving & ((scale > SCALE_RATIO) | (scale < 1 / SCALE_RATIO)))]
+        # Columns of the joint subset are reported as the feature's own dimensions.
         if mismatched:
-            findings.append(Finding("action.scale_mismatch", Severity.ERROR, f"action dim(s) {mismatched} move "
-                                    "on another scale than their state (units differ?)",
-                                    evidence={"dims": mismatched,
+            dims = [joints[i] for i in mismatched]
+            findings.append(Finding("action.scale_mismatch", Severity.ERROR, f"action dim(s) {dims} move on "
+                                    "another scale than their state (units differ?)",
+                                    evidence={"dims": dims,
                                               "std_ratio": [round(float(scale[i]), 3) for i in mismatched]}, **where))
         if swapped:
+            pairs = {joints[i]: joints[k] for i, k in swapped.items()}
             findings.append(Finding("action.permuted", Severity.ERROR, "action channel(s) follow another state "
-                                    f"dimension: {', '.join(f'{i}->{k}' for i, k in swapped.items())}",
-                                    evidence={"action_to_state": {str(i): k for i, k in swapped.items()},
-                                              "correlation": {str(i): round(float(corr[i, k]), 3)
+                                    f"dimension: {', '.join(f'{i}->{k}' for i, k in pairs.items())}",
+                                    evidence={"action_to_state": {str(i): k for i, k in pairs.items()},
+                                              "correlation": {str(joints[i]): round(float(corr[i, k]), 3)
                                                               for i, k in swapped.items()}}, **where))
         if flipped:
-            findings.append(Finding("action.sign_flip", Severity.ERROR, f"action dim(s) {flipped} anti-correlated "
+            dims = [joints[i] for i in flipped]
+            findings.append(Finding("action.sign_flip", Severity.ERROR, f"action dim(s) {dims} anti-correlated "
                                     "with their own state response",
-                                    evidence={"dims": flipped,
+                                    evidence={"dims": dims,
                                               "correlation": [round(float(own[i]), 3) for i in flipped]}, **where))
     return findings
 
 
 def check_joint_units(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
-    """State joints against the robot model's limits: degrees stored for radians, a flipped sign, or overrun."""
+    """State joints against the robot model's limits: degrees stored for radians, a flipped sign, or overrun;
+    the gripper's opening against the model's full opening (millimetres for metres, or a command stored)."""
     _need_episodes(ds)
     robot = ctx.robot
     if robot is None:
         raise CheckNotApplicable("no robot model: pass --robot panda|ur5e (info.json robot_type is not one)")
-    if STATE not in ds.features or feature_width(ds.features[STATE]) < len(robot.joint_names):
-        raise CheckNotApplicable(f"{STATE} is narrower than {robot.name}'s {len(robot.joint_names)} joints")
     if (ds.info or {}).get(STATE_KIND_KEY, "joint_positions") != "joint_positions":
         raise CheckNotApplicable(f"{STATE} holds {ds.info[STATE_KIND_KEY]}, not joint positions")
-    n = len(robot.joint_names)
+    roles = dimension_roles(ds, STATE, robot) if STATE in ds.features else DimensionRoles([], [])
+    if len(roles.joints) < len(robot.joint_names):
+        raise CheckNotApplicable(f"{STATE} is narrower than {robot.name}'s {len(robot.joint_names)} joints")
     lo, hi = robot.lower - JOINT_LIMIT_MARGIN, robot.upper + JOINT_LIMIT_MARGIN
 
     def inside(v: np.ndarray) -> np.ndarray:
@@ -564,7 +701,9 @@ def check_joint_units(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
 
     findings = []
     for rows in _feature_episodes(ds, STATE):
-        q = rows.features[STATE][:, :n]
+        where = dict(file=rows.data_file, episode=rows.index, feature=STATE)
+        findings += _gripper_range(rows.features[STATE][:, roles.gripper], roles.gripper, robot, where)
+        q = rows.features[STATE][:, roles.joints]
         q = q[np.all(np.isfinite(q), axis=1)]
         if not len(q):
             continue
@@ -574,44 +713,65 @@ def check_joint_units(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
         # Read as degrees only what no revolute joint reaches in radians: twice the joint's own reach.
         too_large = np.abs(q).max(0) > 2 * np.maximum(np.abs(robot.lower), np.abs(robot.upper))
         as_radians, negated = inside(np.deg2rad(q)) & too_large, inside(-q)
-        where = dict(file=rows.data_file, episode=rows.index, feature=STATE)
+        # j counts the model's joints; evidence names the feature's dimension holding joint j.
         degrees = [int(j) for j in np.flatnonzero(out & as_radians)]
         flipped = [int(j) for j in np.flatnonzero(out & ~as_radians & negated)]
         overrun = [int(j) for j in np.flatnonzero(out & ~as_radians & ~negated)]
-        span = {str(j): [round(float(q[:, j].min()), 4), round(float(q[:, j].max()), 4)] for j in np.flatnonzero(out)}
-        limits = {str(j): [round(float(robot.lower[j]), 4), round(float(robot.upper[j]), 4)]
+        span = {str(roles.joints[j]): [round(float(q[:, j].min()), 4), round(float(q[:, j].max()), 4)]
+                for j in np.flatnonzero(out)}
+        limits = {str(roles.joints[j]): [round(float(robot.lower[j]), 4), round(float(robot.upper[j]), 4)]
                   for j in np.flatnonzero(out)}
-        if degrees:
-            findings.append(Finding("units.degrees_for_radians", Severity.ERROR, f"joint(s) "
-                                    f"{[robot.joint_names[j] for j in degrees]} outside {robot.name}'s limits in rad "
-                                    "but inside them read as degrees", evidence={"dims": degrees, "range": span,
-                                                                                "limits_rad": limits}, **where))
-        if flipped:
-            findings.append(Finding("units.sign_flip", Severity.ERROR, f"joint(s) "
-                                    f"{[robot.joint_names[j] for j in flipped]} outside {robot.name}'s limits but "
-                                    "inside them negated", evidence={"dims": flipped, "range": span,
-                                                                     "limits_rad": limits}, **where))
-        if overrun:
-            findings.append(Finding("units.outside_joint_limits", Severity.ERROR, f"joint(s) "
-                                    f"{[robot.joint_names[j] for j in overrun]} outside {robot.name}'s limits",
-                                    evidence={"dims": overrun, "range": span, "limits_rad": limits}, **where))
+        for check, joints, why in (("units.degrees_for_radians", degrees, "in rad but inside them read as degrees"),
+                                   ("units.sign_flip", flipped, "but inside them negated"),
+                                   ("units.outside_joint_limits", overrun, "")):
+            if joints:
+                findings.append(Finding(check, Severity.ERROR, f"joint(s) {[robot.joint_names[j] for j in joints]} "
+                                        f"outside {robot.name}'s limits" + (f" {why}" if why else ""),
+                                        evidence={"dims": [roles.joints[j] for j in joints], "range": span,
+                                                  "limits_rad": limits}, **where))
     return findings
+
+
+def _gripper_range(width: np.ndarray, dims: list[int], robot: RobotLimits, where: dict) -> list[Finding]:
+    """A gripper state is an opening between 0 and the model's full opening (m); outside it, it is in other
+    units (mm) or holds something else (a command)."""
+    if robot.gripper_max_width is None or not dims:
+        return []
+    width = width[np.all(np.isfinite(width), axis=1)]
+    if not len(width):
+        return []
+    lo, hi = -GRIPPER_RANGE_MARGIN, robot.gripper_max_width + GRIPPER_RANGE_MARGIN
+    out = [dims[i] for i in np.flatnonzero((width.min(0) < lo) | (width.max(0) > hi))]
+    if not out:
+        return []
+    return [Finding("units.gripper_range", Severity.ERROR, f"gripper dim(s) {out} span "
+                    f"{float(width.min()):.4g}..{float(width.max()):.4g}, {robot.name}'s gripper opens "
+                    f"0..{robot.gripper_max_width:g} m (units differ?)",
+                    evidence={"dims": out, "range": [float(width.min()), float(width.max())],
+                              "max_width_m": robot.gripper_max_width}, **where)]
 
 
 # ------------------------------------------------------------------------------------------------ stats / splits
 
 
-def _moments(episodes: list[Episode], key: str) -> dict[str, np.ndarray] | None:
+def _moments(episodes: list[Episode], key: str, skip_nan: bool = False) -> dict[str, np.ndarray] | None:
+    """mean/std/min/max over the episodes' rows; ``skip_nan``: over the known values of each dimension."""
     values = [e.features[key] for e in episodes if key in e.features and len(e.features[key])]
     if not values:
         return None
     v = np.concatenate(values)
-    return {"mean": v.mean(0), "std": v.std(0), "min": v.min(0), "max": v.max(0)}
+    if not skip_nan:
+        return {"mean": v.mean(0), "std": v.std(0), "min": v.min(0), "max": v.max(0)}
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN dimension has NaN moments either way
+        return {"mean": np.nanmean(v, 0), "std": np.nanstd(v, 0), "min": np.nanmin(v, 0), "max": np.nanmax(v, 0)}
 
 
 def _stats_match(stored: dict, computed: dict[str, np.ndarray]) -> bool | None:
-    """Whether stored mean/std/min/max equal ``computed`` within STATS_TOLERANCE of the range; None: unusable."""
+    """Whether stored mean/std/min/max equal ``computed`` within STATS_TOLERANCE of the range (and the std
+    within the writer's float32 rounding of the variance); None: unusable."""
     span = np.abs(computed["max"] - computed["min"])
+    mean_square = computed["mean"].reshape(-1) ** 2 + computed["std"].reshape(-1) ** 2
     for stat in ("mean", "std", "min", "max"):
         if stat not in stored:
             return None
@@ -624,9 +784,23 @@ def _stats_match(stored: dict, computed: dict[str, np.ndarray]) -> bool | None:
             return False
         with np.errstate(invalid="ignore"):
             close = (np.abs(s - c) <= STATS_TOLERANCE * span + 1e-6) | (np.isnan(s) & np.isnan(c))
+            if stat == "std":
+                close |= np.abs(s ** 2 - c ** 2) <= VARIANCE_ROUNDING * mean_square
         if not np.all(close):
             return False
     return True
+
+
+def _stats_of(stored: dict, episodes: list[Episode], key: str) -> bool | None:
+    """Whether ``stored`` are these episodes' statistics, NaN counted (as LeRobot's writer does: NaN
+    statistics) or NaN left out (a writer fitting only the known values)."""
+    computed = _moments(episodes, key)
+    if computed is None:
+        return None
+    match = _stats_match(stored, computed)
+    if match is False and any(np.isnan(e.features[key]).any() for e in episodes if key in e.features):
+        match = _stats_match(stored, _moments(episodes, key, skip_nan=True))
+    return match
 
 
 def check_stats(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
@@ -654,13 +828,11 @@ def check_stats(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
             findings.append(Finding("stats.feature_missing", Severity.WARNING, "feature has no entry in stats.json",
                                     file=STATS, feature=key))
             continue
-        whole = _moments(all_eps, key)
-        if whole is None:
+        if not any(key in e.features and len(e.features[key]) for e in all_eps):
             continue
         findings += _quantile_order(stored, key)
-        match_all = _stats_match(stored, whole)
-        train = _moments(train_eps, key) if train_eps else None
-        match_train = _stats_match(stored, train) if train is not None else None
+        match_all = _stats_of(stored, all_eps, key)
+        match_train = _stats_of(stored, train_eps, key) if train_eps else None
         if match_all is None:
             findings.append(Finding("stats.feature_missing", Severity.WARNING, "stats.json entry lacks "
                                     "mean/std/min/max", file=STATS, feature=key))
@@ -713,7 +885,7 @@ def check_episode_stats(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
             stored = {s: meta.get(f"stats/{key}/{s}") for s in ("mean", "std", "min", "max")}
             if any(v is None for v in stored.values()) or not len(values):
                 continue
-            if _stats_match(stored, _moments([rows], key)) is False:
+            if _stats_of(stored, [rows], key) is False:
                 stale.append(key)
         if stale:
             findings.append(Finding("stats.episode_stale", Severity.WARNING, f"meta/episodes stats of {stale} do not "

@@ -1,4 +1,5 @@
-"""Joint limits of the robot models the simulator runs, for the unit and sign checks."""
+"""Joint limits, joint velocity limits and gripper opening of the robot models the simulator runs, for the
+unit, sign and spike checks."""
 
 from __future__ import annotations
 
@@ -30,4 +31,5 @@ def robot_limits(name: str) -> RobotLimits:
     if spec.compiler.degree:
         limits = np.deg2rad(limits)
     return RobotLimits(name=name, joint_names=robot.joint_names, lower=limits[:, 0].copy(),
-                       upper=limits[:, 1].copy(), max_velocity=np.asarray(robot.max_joint_velocity, float))
+                       upper=limits[:, 1].copy(), max_velocity=np.asarray(robot.max_joint_velocity, float),
+                       gripper_max_width=float(robot.gripper_max_width_m))
