@@ -17,7 +17,10 @@ from demogate.audit.checks import (
     AuditContext,
     check_action_state,
     check_duplicates,
+    check_frozen,
     check_joint_units,
+    check_spikes,
+    check_stats,
     check_timestamps,
     check_videos,
 )
@@ -27,7 +30,9 @@ from demogate.audit.robot import robot_limits
 from demogate.io import sha256_file
 from tests.fixtures.lerobot_defects import (
     PANDA_HOME,
+    PANDA_JOINTS,
     episode_column,
+    panda_motion,
     restrict_stats_to_episodes,
     rewrite_column,
     truncate_video_at,
@@ -472,3 +477,156 @@ def test_start_offset_jitter_and_length_outliers_in_memory():
                                   features={"observation.state": state[:n]})
     assert [(f.check, f.episode) for f in check_episode_lengths(ds, AuditContext())] == [
         ("episodes.length_outlier", 6)]
+
+
+# ------------------------------------------------------------------------------------------------ real clean data
+
+
+def test_the_tiny_release_of_the_pipeline_has_no_errors_or_warnings(tiny_project):
+    # The project's own release: a Panda with a gripper, teleoperated, with mask, code and diagnostic columns.
+    root = tiny_project / "data/release/dataset"
+    before = _hashes(root)
+    report = audit(root, robot_limits("panda"))
+    gating = [f.to_dict() for f in report.findings if f.severity >= Severity.WARNING]
+    assert gating == []
+    assert {"action_state", "spikes", "joint_units", "stats", "episode_stats", "frozen"} <= set(report.ran)
+    assert report.episodes >= 2 and report.frames > 0
+    assert _hashes(root) == before
+
+
+PANDA_WITH_GRIPPER = [*PANDA_JOINTS, "gripper"]
+
+
+def _arm_dataset(episodes: dict[int, dict[str, np.ndarray]], fps: int = 20, names: bool = True,
+                 extra: dict[str, dict] | None = None) -> AuditDataset:
+    """In-memory episodes of a Panda with a gripper at ``fps``: observation.state and action of 7 joints plus
+    the gripper (named, or unnamed when ``names`` is False), and any ``extra`` features declared."""
+    arm = {"dtype": "float32", "shape": [8], "names": PANDA_WITH_GRIPPER if names else None}
+    ds = AuditDataset(root=Path("/nonexistent"), info={"fps": fps, "features": {
+        "observation.state": dict(arm), "action": dict(arm), **(extra or {})}})
+    for ep, features in episodes.items():
+        n = len(features["observation.state"])
+        ds.episodes[ep] = Episode(index=ep, data_file="data/chunk-000/file-000.parquet", frame_index=np.arange(n),
+                                  global_index=None, timestamp=np.arange(n) / fps, task_index=np.zeros(n, int),
+                                  features=features)
+    return ds
+
+
+def _grasp(frames: int = 200, fps: int = 20, episode: int = 0) -> dict[str, np.ndarray]:
+    """A pick: joints sweep; at mid-episode the command closes (closed fraction 0 -> 1 at the 0.4/frame rate
+    limit) and the fingers follow from 0.08 m to a 0.02 m grasp, 28 mm a frame at most."""
+    t = np.arange(frames) / fps
+    joints = panda_motion(t, episode)
+    closed = np.clip((np.arange(frames) - frames // 2) * 0.4, 0.0, 1.0)
+    width = np.maximum(0.08 - np.clip(np.arange(frames) - frames // 2 - 1, 0, None) * 0.028, 0.02)
+    state = np.hstack([joints, width[:, None]])
+    action = np.hstack([np.roll(joints, -2, axis=0), closed[:, None]])
+    action[-2:, :7] = joints[-1]
+    return {"observation.state": state, "action": action}
+
+
+def test_the_gripper_gets_a_range_check_not_the_joints_sign_and_scale_checks():
+    panda = robot_limits("panda")
+    ds = _arm_dataset({0: _grasp()})
+    # The opening shrinks as the close command rises, in metres against a fraction: correct physics.
+    for robot in (panda, None):
+        ctx = AuditContext(robot)
+        assert check_action_state(ds, ctx) == [] and check_spikes(ds, ctx) == []
+    assert check_joint_units(ds, AuditContext(panda)) == []
+    # Without names, the dimension beyond the model's 7 joints is the gripper.
+    unnamed = _arm_dataset({0: _grasp()}, names=False)
+    assert check_action_state(unnamed, AuditContext(panda)) == []
+    # The joints are still checked: a flipped joint is found beside the gripper.
+    flipped = _grasp()
+    flipped["action"][:, 2] *= -1
+    found = check_action_state(_arm_dataset({0: flipped}), AuditContext(panda))
+    assert [(f.check, f.evidence["dims"]) for f in found] == [("action.sign_flip", [2])]
+    # An opening in millimetres is outside the 0..0.08 m the Panda's fingers span.
+    in_mm = _grasp()
+    in_mm["observation.state"][:, 7] *= 1000
+    found = check_joint_units(_arm_dataset({0: in_mm}), AuditContext(panda))
+    assert [(f.check, f.evidence["dims"]) for f in found] == [("units.gripper_range", [7])]
+
+
+def test_a_fast_teleop_jog_within_the_velocity_limit_is_no_spike_a_teleport_is():
+    panda = robot_limits("panda")
+    rng = np.random.default_rng(0)
+    jog = _grasp()
+    # Joint 4 rests (sensor noise only), then the operator flicks it: two frames at 1 rad/s (limit 2 rad/s),
+    # hundreds of times its resting step.
+    rest = PANDA_HOME[3] + rng.normal(0, 1e-4, 200)
+    rest[120:] += 0.1
+    rest[121] -= 0.05
+    jog["observation.state"][:, 3] = rest
+    jog["action"][:, 3] = np.roll(rest, -2)
+    jog["action"][-2:, 3] = rest[-1]
+    ds = _arm_dataset({0: jog})
+    assert check_spikes(ds, AuditContext(panda)) == []
+    # Without a model nothing says what the joint can do: hundreds of times its typical step is a spike.
+    assert {f.evidence["dims"][0] for f in check_spikes(ds, AuditContext())} == {3}
+    teleport = _grasp()
+    teleport["observation.state"][70, 0] += 0.8
+    found = check_spikes(_arm_dataset({0: teleport}), AuditContext(panda))
+    assert [(f.check, f.feature, f.evidence["dims"], f.evidence["frames"]) for f in found] == [
+        ("motion.spike", "observation.state", [0], [70, 71])]
+
+
+def test_masks_and_codes_are_not_stalls_diagnostics_only_notes_observations_warnings():
+    extra = {"observation.velocity": {"dtype": "float32", "shape": [2], "names": None},
+             "demogate.mask_force": {"dtype": "bool", "shape": [3], "names": ["pad", "missing", "stale"]},
+             "action_is_pad": {"dtype": "float32", "shape": [1], "names": None},
+             "demogate.authority": {"dtype": "int64", "shape": [1], "names": None},
+             "demogate.uncertainty": {"dtype": "float32", "shape": [2], "names": ["a", "b"]}}
+    episodes = {}
+    for ep in range(2):
+        arrays = _grasp(episode=ep)
+        n = len(arrays["action"])
+        arrays.update({"observation.velocity": np.zeros((n, 2)), "demogate.mask_force": np.zeros((n, 3)),
+                       "action_is_pad": np.zeros((n, 1)), "demogate.authority": np.full((n, 1), 2.0),
+                       "demogate.uncertainty": np.tile([0.0128, 0.0067], (n, 1))})
+        episodes[ep] = arrays
+    found = check_frozen(_arm_dataset(episodes, extra=extra), AuditContext(robot_limits("panda")))
+    by_severity = {(f.check, f.feature, f.severity) for f in found}
+    assert by_severity == {("values.frozen", "observation.velocity", Severity.WARNING),
+                           ("values.dead_dimension", "observation.velocity", Severity.WARNING),
+                           ("values.frozen", "demogate.uncertainty", Severity.INFO),
+                           ("values.dead_dimension", "demogate.uncertainty", Severity.INFO)}
+
+
+def _lerobot_stats(episodes: list[np.ndarray]) -> dict:
+    """stats.json of one feature as LeRobot's writer computes it: per episode, then aggregated."""
+    from lerobot.datasets.compute_stats import aggregate_stats, get_feature_stats
+
+    per_episode = [{"f": get_feature_stats(v.astype(np.float32), axis=0, keepdims=False)} for v in episodes]
+    return {k: np.asarray(v).tolist() for k, v in aggregate_stats(per_episode)["f"].items()}
+
+
+def test_stats_of_constant_float32_columns_and_of_nan_columns_are_not_stale():
+    # A bound constant per stream: LeRobot's float32 mean(x^2) - mean(x)^2 gives it a std of ~1e-5, not 0.
+    bound = [np.tile([0.0128, 0.0067, 0.0076], (n, 1)) for n in (140, 160)]
+    # A column NaN where the value is unknown.
+    rng = np.random.default_rng(1)
+    unknown = [rng.normal(0.5, 0.1, (n, 2)) for n in (140, 160)]
+    unknown[0][10:30, 1] = np.nan
+    extra = {"bound": {"dtype": "float32", "shape": [3], "names": None},
+             "unknown": {"dtype": "float32", "shape": [2], "names": None}}
+    episodes = {}
+    for ep in range(2):
+        arrays = _grasp(frames=len(bound[ep]), episode=ep)
+        arrays.update({"bound": bound[ep].astype(np.float32).astype(np.float64),
+                       "unknown": unknown[ep].astype(np.float32).astype(np.float64)})
+        episodes[ep] = arrays
+    ds = _arm_dataset(episodes, extra=extra)
+    known = [v[~np.isnan(v).any(axis=1)] for v in unknown]
+    ds.stats = {"observation.state": _lerobot_stats([e["observation.state"] for e in episodes.values()]),
+                "action": _lerobot_stats([e["action"] for e in episodes.values()]),
+                "bound": _lerobot_stats(bound),
+                "unknown": {"mean": np.nanmean(np.concatenate(unknown), 0).tolist(),
+                            "std": np.nanstd(np.concatenate(unknown), 0).tolist(),
+                            "min": np.min(np.concatenate(known), 0).tolist(),
+                            "max": np.max(np.concatenate(known), 0).tolist()}}
+    assert ds.stats["bound"]["std"][0] > 1e-6  # the rounding this is about
+    assert check_stats(ds, AuditContext()) == []
+    ds.stats["unknown"]["mean"][1] += 0.05  # off by half a std: truly stale
+    stale = check_stats(ds, AuditContext())
+    assert [(f.check, f.evidence["features"]) for f in stale] == [("stats.stale", ["unknown"])]
