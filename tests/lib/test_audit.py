@@ -29,8 +29,8 @@ from demogate.audit.dataset import AuditDataset, Episode, VideoFile, VideoSegmen
 from demogate.audit.robot import robot_limits
 from demogate.io import sha256_file
 from tests.fixtures.lerobot_defects import (
+    PANDA_DIMENSIONS,
     PANDA_HOME,
-    PANDA_JOINTS,
     episode_column,
     panda_motion,
     restrict_stats_to_episodes,
@@ -494,14 +494,11 @@ def test_the_tiny_release_of_the_pipeline_has_no_errors_or_warnings(tiny_project
     assert _hashes(root) == before
 
 
-PANDA_WITH_GRIPPER = [*PANDA_JOINTS, "gripper"]
-
-
 def _arm_dataset(episodes: dict[int, dict[str, np.ndarray]], fps: int = 20, names: bool = True,
                  extra: dict[str, dict] | None = None) -> AuditDataset:
     """In-memory episodes of a Panda with a gripper at ``fps``: observation.state and action of 7 joints plus
     the gripper (named, or unnamed when ``names`` is False), and any ``extra`` features declared."""
-    arm = {"dtype": "float32", "shape": [8], "names": PANDA_WITH_GRIPPER if names else None}
+    arm = {"dtype": "float32", "shape": [8], "names": PANDA_DIMENSIONS if names else None}
     ds = AuditDataset(root=Path("/nonexistent"), info={"fps": fps, "features": {
         "observation.state": dict(arm), "action": dict(arm), **(extra or {})}})
     for ep, features in episodes.items():
@@ -516,7 +513,7 @@ def _grasp(frames: int = 200, fps: int = 20, episode: int = 0) -> dict[str, np.n
     """A pick: joints sweep; at mid-episode the command closes (closed fraction 0 -> 1 at the 0.4/frame rate
     limit) and the fingers follow from 0.08 m to a 0.02 m grasp, 28 mm a frame at most."""
     t = np.arange(frames) / fps
-    joints = panda_motion(t, episode)
+    joints = panda_motion(t, episode)[:, :7]
     closed = np.clip((np.arange(frames) - frames // 2) * 0.4, 0.0, 1.0)
     width = np.maximum(0.08 - np.clip(np.arange(frames) - frames // 2 - 1, 0, None) * 0.028, 0.02)
     state = np.hstack([joints, width[:, None]])
