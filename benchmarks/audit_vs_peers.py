@@ -7,12 +7,17 @@ injected defects and prints, side by side: defects found (of 12), false findings
 (whole process, best of --repeat runs) and ratios against the fastest peer. It also checks that no tool
 changed a byte of the dataset.
 
+Clean data: every tool also runs on LeRobot datasets with nothing injected -- the fixture's clean Panda
+dataset, and each --clean dataset (copied first, so no tool can touch the original; e.g. the project's
+release data/release/dataset) -- and every finding at warning level or above there is a false finding.
+
 Matching: a finding detects a defect when its text names the defect's kind (patterns below) and it names
 the defect's episode, or names no episode at all. A finding naming only defective episodes that matches
 no kind is a side effect of that defect and counted as neither. Everything else at warning level or above
 is a false finding, and so is a clock jump reported as dropped frames (no frame was lost).
 
     python benchmarks/audit_vs_peers.py [--frames 900] [--small-frames 300] [--repeat 3] [--keep DIR]
+                                        [--clean DATASET ...]
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import json
 import os
 import re
 import shlex
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -33,7 +39,12 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from demogate.io import sha256_file  # noqa: E402
-from tests.fixtures.lerobot_defects import InjectedDefect, write_defective_panda  # noqa: E402
+from tests.fixtures.lerobot_defects import (  # noqa: E402
+    InjectedDefect,
+    restrict_stats_to_episodes,
+    write_defective_panda,
+    write_panda_dataset,
+)
 
 PEER_BIN = REPO / "benchmarks" / "peers" / ".venv" / "bin"
 
@@ -198,6 +209,31 @@ def _build(root: Path, frames: int) -> tuple[list[InjectedDefect], int]:
     return defects, total
 
 
+def _build_clean(root: Path, frames: int) -> Path:
+    """The fixture's clean Panda dataset: 6 episodes, train 0..3 / test 4..5, stats.json over train only."""
+    write_panda_dataset(root, episodes=6, frames=frames, splits={"train": "0:4", "test": "4:6"})
+    restrict_stats_to_episodes(root, [0, 1, 2, 3], ["observation.state", "observation.velocity", "action"])
+    return root
+
+
+def _clean_table(datasets: dict[str, Path], out_dir: Path, env: dict) -> None:
+    """Findings at warning level or above per tool on each clean dataset: all of them are false."""
+    runs = {name: _run_all(root, out_dir, 1, env) for name, root in datasets.items()}
+    tools_run = [r.tool for r in next(iter(runs.values()))]
+    print("\nfalse findings on clean data (warning or above; exit code in brackets)")
+    print(f"{'tool':<30} " + " ".join(f"{name:>26}" for name in runs))
+    for i, tool in enumerate(tools_run):
+        cells = []
+        for results in runs.values():
+            r = results[i]
+            cells.append(f"{len(r.findings)} [{r.exit_code}]" + ("" if r.unchanged else " CHANGED"))
+        print(f"{tool:<30} " + " ".join(f"{c:>26}" for c in cells))
+    for name, results in runs.items():
+        ours = next(r for r in results if r.tool == "demogate-audit")
+        for f in ours.findings:
+            print(f"  demogate-audit on {name}: {f.text}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--frames", type=int, default=900, help="frames per episode (16 episodes, 30 fps)")
@@ -206,6 +242,8 @@ def main(argv: list[str] | None = None) -> int:
                              "runs gives each tool's frames/s without its start-up cost (0: skip)")
     parser.add_argument("--repeat", type=int, default=3, help="runs per tool; the fastest counts")
     parser.add_argument("--keep", type=Path, help="build the large dataset here and keep it (default: a temp dir)")
+    parser.add_argument("--clean", type=Path, action="append", default=[],
+                        help="a clean LeRobot v3 dataset to count false findings on (copied first); repeatable")
     args = parser.parse_args(argv)
     env = dict(os.environ, HF_HUB_OFFLINE="1", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"),
                PYTHONPATH=str(REPO))
@@ -263,8 +301,15 @@ def main(argv: list[str] | None = None) -> int:
         if small:
             print(f"marginal frames/s: ({frames} - {small[0]}) frames / (wall at {args.frames} - wall at "
                   f"{args.small_frames} frames per episode); wall = best of {args.repeat} whole-process runs")
+        clean = {"fixture (6 episodes)": _build_clean(Path(tmp) / "clean", 300)}
+        for i, source in enumerate(args.clean):
+            if not (source / "meta/info.json").is_file():
+                raise SystemExit(f"{source / 'meta/info.json'}: not found: --clean takes a LeRobot v3 dataset root")
+            clean[f"{source.parent.name}/{source.name}"[-26:]] = shutil.copytree(source, Path(tmp) / f"clean_{i}")
+        _clean_table(clean, out_dir, env)
         print("\nreproduce: bash benchmarks/peers/setup.sh && python benchmarks/audit_vs_peers.py "
-              f"--frames {args.frames} --small-frames {args.small_frames} --repeat {args.repeat}")
+              f"--frames {args.frames} --small-frames {args.small_frames} --repeat {args.repeat}"
+              + "".join(f" --clean {c}" for c in args.clean))
         for r in results:
             print(f"  {r.tool}: {shlex.join(r.command)}")
     return 0
