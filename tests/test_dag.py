@@ -17,19 +17,23 @@ def _dvc(project: Path, *args: str, timeout: int = 1800):
     return run([sys.executable, "-m", "dvc", *args], project, timeout=timeout)
 
 
-@pytest.fixture(scope="module")
-def dag_repo(tmp_path_factory) -> Path:
-    project = copy_project(tmp_path_factory.mktemp("dag") / "repo")
+def _git_dvc_repo(project: Path, overrides: list[str], message: str) -> Path:
+    """Compose params, then make the project a git + DVC repository with one commit, as a user's would be."""
     (project / ".gitignore").write_text(".venv/\n__pycache__/\n")
-    compose_params(project, ["experiment=tiny"])
+    compose_params(project, overrides)
     run(["git", "init", "-q"], project)
     run(["git", "config", "user.email", "ci@example.invalid"], project)
     run(["git", "config", "user.name", "ci"], project)
     _dvc(project, "init", "-q")
     (project / ".dvc/config").write_text((Path(__file__).resolve().parents[1] / ".dvc/config").read_text())
     run(["git", "add", "-A"], project)
-    run(["git", "commit", "-qm", "tiny project"], project)
+    run(["git", "commit", "-qm", message], project)
     return project
+
+
+@pytest.fixture(scope="module")
+def dag_repo(tmp_path_factory) -> Path:
+    return _git_dvc_repo(copy_project(tmp_path_factory.mktemp("dag") / "repo"), ["experiment=tiny"], "tiny project")
 
 
 def test_dvc_repro_builds_a_loadable_release(dag_repo):
@@ -65,17 +69,9 @@ def test_dvc_repro_from_imported_hdf5_recordings(tmp_path):
     from tests.fixtures.make_seed001_hdf5 import write_seed001_episode
 
     project = copy_project(tmp_path / "repo")
-    (project / ".gitignore").write_text(".venv/\n__pycache__/\n")
     for i in range(2):
         write_seed001_episode(project / f"data/import/hdf5/episode_{i:03d}.hdf5", n_frames=45, seed=i)
-    compose_params(project, ["source=hdf5", "source.path=data/import/hdf5"])
-    run(["git", "init", "-q"], project)
-    run(["git", "config", "user.email", "ci@example.invalid"], project)
-    run(["git", "config", "user.name", "ci"], project)
-    _dvc(project, "init", "-q")
-    (project / ".dvc/config").write_text((Path(__file__).resolve().parents[1] / ".dvc/config").read_text())
-    run(["git", "add", "-A"], project)
-    run(["git", "commit", "-qm", "imported project"], project)
+    _git_dvc_repo(project, ["source=hdf5", "source.path=data/import/hdf5"], "imported project")
     _dvc(project, "repro", "report")
     assert not (project / "data/capture").exists()  # capture_sim is not upstream of an imported source
     assert json.loads((project / "summaries/ingest.json").read_text())["episodes"] == 2
