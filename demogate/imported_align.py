@@ -31,7 +31,7 @@ from demogate.clocks import episode_times
 from demogate.errors import InputError
 from demogate.io import column_array, read_table
 from demogate.stream_health import timestamp_health
-from demogate.timeline import repeated_mask, resample_frame_hold, resample_hold, resample_linear
+from demogate.timeline import repeated_mask, resample_frame_hold, resample_hold, resample_linear, sample_masks
 from schemas.aligned import MASK_KINDS, AlignedEpisode, ClockSync, StreamAlignment, UncertaintyTerm
 from schemas.imported import ImportedEpisodeRecord
 from schemas.raw import StreamSpec
@@ -161,10 +161,7 @@ def align_imported(record: ImportedEpisodeRecord, files: dict[str, Path], prefer
                 start_col += w
             repeated = repeated_mask(result.index) & ~result.interpolated
         age = np.abs(result.age)
-        missing = ~result.pad & (age > max_age_periods * period)
-        stale = ~result.pad & ~missing & (age > stale_age_periods * period)
-        masks = {"pad": result.pad, "missing": missing, "repeated": repeated & ~result.pad,
-                 "interpolated": result.interpolated, "stale": stale}
+        masks = sample_masks(result, repeated, max_age_periods * period, stale_age_periods * period)
         for kind in MASK_KINDS:
             columns[f"{name}.mask.{kind}"] = masks[kind]
         columns[f"{name}.seq"] = np.where(result.pad, -1, np.maximum(result.index, 0))

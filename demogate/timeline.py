@@ -210,6 +210,17 @@ def resample_frame_hold(t_src: np.ndarray, t_query: np.ndarray, tolerance_s: flo
     return Resampled(values, age, pad, np.zeros(len(t_query), bool), index)
 
 
+def sample_masks(result: Resampled, repeated: np.ndarray, max_age_s: float, stale_age_s: float) -> dict:
+    """The five masks of one resampled stream (schemas.aligned.MASK_KINDS): outside the source span (pad),
+    older than the max age (missing), older than the stale age (stale), synthesised between samples
+    (interpolated), and reused (``repeated``, as the caller judged it)."""
+    age = np.abs(result.age)
+    missing = ~result.pad & (age > max_age_s)
+    stale = ~result.pad & ~missing & (age > stale_age_s)
+    return {"pad": result.pad, "missing": missing, "repeated": repeated & ~result.pad,
+            "interpolated": result.interpolated, "stale": stale}
+
+
 def repeated_mask(index: np.ndarray) -> np.ndarray:
     """A source row reused for consecutive query rows: a held frame, not a still scene."""
     rep = np.zeros(len(index), bool)

@@ -42,6 +42,7 @@ from demogate.timeline import (
     resample_frame_hold,
     resample_hold,
     resample_linear_and_slerp,
+    sample_masks,
 )
 from demogate.video import VideoError, decode_video
 from schemas.aligned import (
@@ -547,10 +548,7 @@ def resample_stream(s: PreparedStream, master: MasterFrames, cfg: AlignConfig, c
         repeated = ~result.pad & (s.frozen[rest] | (result.interpolated & s.frozen[other]))
     rest = np.maximum(result.index, 0)  # the source sample each frame rests on (0 where pad: masked)
     age = np.abs(result.age)
-    missing = ~result.pad & (age > ages.max_age_ms * 1e-3)
-    stale = ~result.pad & ~missing & (age > ages.stale_age_ms * 1e-3)
-    masks = {"pad": result.pad, "missing": missing, "repeated": repeated & ~result.pad,
-             "interpolated": result.interpolated, "stale": stale}
+    masks = sample_masks(result, repeated, ages.max_age_ms * 1e-3, ages.stale_age_ms * 1e-3)
     for kind in MASK_KINDS:
         columns[f"{name}.mask.{kind}"] = masks[kind]
     columns[f"{name}.seq"] = np.where(result.pad, -1, s.seq[rest])
