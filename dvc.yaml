@@ -62,7 +62,7 @@ stages:
     deps: [stages/split.py, demogate/verdicts.py, schemas, data/raw_store, data/aligned, reports/gates/gate_a.json,
            reports/gates/gate_b.json, reports/gates/gate_c.json, reports/gates/gate_d.json]
     params: [split]
-    outs: [data/splits]
+    outs: [data/splits, {reports/coverage.json: {cache: false}}]
     metrics: [{summaries/split.json: {cache: false}}]
   convert:
     cmd: python -m stages.convert
@@ -94,6 +94,7 @@ stages:
   report:
     cmd: python -m stages.report
     deps: [stages/report.py, demogate/corruption_table.py, schemas, data/release, data/release_lineage.json, data/calibration, data/splits,
+           reports/coverage.json,
            reports/gates/gate_a.json, reports/gates/gate_b.json, reports/gates/gate_c.json, reports/gates/gate_d.json,
            reports/gates/gate_e.json, metrics/train.json, metrics/evaluate.json]
     params: [report]

@@ -74,6 +74,7 @@ capture:
   session_id: session_001
   scene_ids:
   - cell_a
+  - cell_b
   roster:
   - op_alice
   - op_bob
@@ -102,7 +103,7 @@ capture:
   - peg_round_18
   initial_state_bins:
   - centre
-  episodes_per_cell: 2
+  episodes_per_cell: 1
   rates_hz:
     device: 100
     control: 50
@@ -359,11 +360,56 @@ qa:
   gripper_chatter_max_edges: 3
   max_transition_jump_mm: 10.0
 split:
-  seed: 13
   splits:
     split_in_domain:
       holdout_unit: episode
       test_fraction: 0.25
+    split_new_object:
+      holdout_unit: object_instance
+      test_fraction: 0.5
+    split_new_operator:
+      holdout_unit: operator_id
+      test_fraction: 0.33
+    split_new_scene:
+      holdout_unit: scene_id
+      test_fraction: 0.5
+      forbid:
+      - calibration_epoch
+    split_new_epoch:
+      holdout_unit: calibration_epoch
+      test_fraction: 0.33
+  seed: 13
+  reads:
+  - camera.scene
+  - camera.wrist
+  - joint_state
+  - gripper_state
+  - action.sent
+  coverage:
+    dimensions:
+    - object_instance
+    - initial_state_bin
+    - scene_id
+    - operator_id
+    - calibration_epoch
+    - outcome
+    plan:
+      object_instance:
+      - peg_square_20
+      - peg_round_18
+      initial_state_bin:
+      - centre
+      scene_id:
+      - cell_a
+      - cell_b
+      operator_id:
+      - op_alice
+      - op_bob
+      - op_carol
+    outcomes:
+    - unassisted_success
+    - assisted_success
+    - failure
 convert:
   repo_id: demogate/peg_insertion
   version: 1.0.0
@@ -393,3 +439,16 @@ report:
 source:
   kind: capture_sim
   path: data/capture
+  collection_plan:
+    object_instance:
+    - peg_square_20
+    - peg_round_18
+    initial_state_bin:
+    - centre
+    scene_id:
+    - cell_a
+    - cell_b
+    operator_id:
+    - op_alice
+    - op_bob
+    - op_carol

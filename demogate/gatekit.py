@@ -18,8 +18,9 @@ class Findings:
         self._found: dict[str, list[tuple[Verdict, Reason]]] = defaultdict(list)
         self.checks: list[CheckResult] = []
 
-    def flag(self, uuid: str, verdict: Verdict, code: str, detail: str) -> None:
-        self._found[uuid].append((verdict, Reason(code=code, detail=detail)))
+    def flag(self, uuid: str, verdict: Verdict, code: str, detail: str, modality: str | None = None) -> None:
+        """``modality``: for a conditional verdict, the one stream it concerns (see ``Reason.modality``)."""
+        self._found[uuid].append((verdict, Reason(code=code, detail=detail, modality=modality)))
 
     def check(self, name: str, passed: bool, detail: str, blocking: bool = False, **measured) -> None:
         """``blocking``: a promotion rule; its failure fails the gate whatever ``must_pass`` says."""

@@ -15,6 +15,9 @@ GATE_SCHEMA = "demogate.gate_report/1"
 class Reason(StrictModel):
     code: str
     detail: str
+    modality: str | None = Field(
+        default=None, description="the stream a conditional verdict lacks or degrades (e.g. camera.wrist): a split "
+                                  "whose question does not read it may admit the episode; None: the whole episode")
 
 
 class EpisodeVerdict(StrictModel):

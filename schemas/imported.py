@@ -45,11 +45,15 @@ SourceFormat = Literal["hdf5_seed001", "lerobot_v3"]
 # ------------------------------------------------------------------------------------------------
 
 
+CollectionPlan = dict[str, list[str]]  # coverage dimension -> values the collection was asked for
+
+
 class CaptureSimSource(StrictModel):
     """A native raw session directory, as capture_sim (or a real recorder) writes it."""
 
     kind: Literal["capture_sim"]
     path: str
+    collection_plan: CollectionPlan = Field(default_factory=dict)
 
 
 class Hdf5Units(StrictModel):
@@ -73,6 +77,7 @@ class Hdf5Source(StrictModel):
     camera_fps: float = Field(gt=0, description="nominal camera rate the recorder targeted")
     frame: str = Field(description="frame the poses are expressed in")
     units: Hdf5Units
+    collection_plan: CollectionPlan = Field(default_factory=dict)
 
 
 class LeRobotSource(StrictModel):
@@ -80,6 +85,7 @@ class LeRobotSource(StrictModel):
 
     kind: Literal["lerobot"]
     path: str
+    collection_plan: CollectionPlan = Field(default_factory=dict)
 
 
 SourceConfig = Annotated[CaptureSimSource | Hdf5Source | LeRobotSource, Field(discriminator="kind")]

@@ -87,7 +87,7 @@ def check_episode(store: RawStore, uuid: str, qa: QAConfig, findings: Findings, 
             row[f"{spec.name} drops"] = drops
             if drops / expected > qa.max_camera_drop_fraction:
                 findings.flag(uuid, Verdict.CONDITIONAL, "camera_drops",
-                              f"{spec.name}: {drops}/{expected} frames dropped")
+                              f"{spec.name}: {drops}/{expected} frames dropped", modality=spec.name)
         elif drops:
             findings.flag(uuid, Verdict.QUARANTINE, "sequence_gap", f"{spec.name}: {drops} samples missing")
         row[f"{spec.name} reorder"] = reorder
@@ -97,7 +97,8 @@ def check_episode(store: RawStore, uuid: str, qa: QAConfig, findings: Findings, 
             camera = spec.name.startswith("camera.")
             findings.flag(uuid, Verdict.CONDITIONAL if camera else Verdict.QUARANTINE,
                           "camera_reordered" if camera else "reordered_delivery",
-                          f"{spec.name}: {reorder} samples arrived after a later one")
+                          f"{spec.name}: {reorder} samples arrived after a later one",
+                          modality=spec.name if camera else None)
         if duplicates:
             row[f"{spec.name} duplicates"] = duplicates
         if spec.name == "action.sent":

@@ -88,7 +88,8 @@ def replay_episode(table, fk: ForwardKinematics, qa: QAConfig, uuid: str, findin
                 findings.flag(uuid, Verdict.QUARANTINE, f"{stream}_{kind}", f"{n} frames {kind}")
     scene_missing = int(column_array(table, "camera.scene.mask.missing").sum())
     if scene_missing:
-        findings.flag(uuid, Verdict.CONDITIONAL, "camera_scene_missing", f"{scene_missing} frames without a scene frame")
+        findings.flag(uuid, Verdict.CONDITIONAL, "camera_scene_missing", f"{scene_missing} frames without a scene frame",
+                      modality="camera.scene")
     finite = np.all(np.isfinite(q), axis=1)
     speed = np.abs(np.diff(q[finite], axis=0)) / dt[finite[1:] & finite[:-1]][:, None] if finite.sum() > 1 else np.zeros((0, 1))
     peak_speed = float(speed.max()) if speed.size else 0.0

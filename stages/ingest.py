@@ -78,7 +78,8 @@ def ingest_session(session_dir: Path, store: Path, cfg: IngestConfig, *, source_
                 episode_uuid=uuid, block_id=block.block_id, provenance=record.provenance, files=files,
                 frames=check.frames, samples=check.samples, missing_streams=check.missing_streams,
                 findings=check.findings, verdict=check.verdict,
-                reasons=[Reason(code=f.code, detail=f"{f.stream}{'.' + f.field if f.field else ''}: {f.message}")
+                reasons=[Reason(code=f.code, detail=f"{f.stream}{'.' + f.field if f.field else ''}: {f.message}",
+                                modality=f.stream if f.code == "missing_modality" else None)
                          for f in check.findings]))
             label = uuid if check.verdict == Verdict.PASS else f"{uuid} {check.verdict.value}: " + ", ".join(
                 sorted({f"{f.code}({f.stream})" for f in check.findings}))

@@ -20,13 +20,14 @@ from schemas.common import NOT_APPLICABLE_FILE, StageNotApplicable, StrictModel
 from schemas.gates import GateReport
 from schemas.metrics import EvalMetrics, TrainMetrics
 from schemas.release import ReleaseLineage, ReleaseManifest
-from schemas.split import SplitManifest
+from schemas.split import Coverage, SplitManifest
 
 RELEASE = Path("data/release/manifest.json")
 LINEAGE = Path("data/release_lineage.json")
 REGISTRY = Path("data/calibration/registry.json")
 GATES = [Path(f"reports/gates/gate_{g}.json") for g in "abcde"]
 SPLITS = Path("data/splits")
+COVERAGE = Path("reports/coverage.json")
 TRAIN = Path("metrics/train.json")
 EVAL = Path("metrics/evaluate.json")
 OUT = Path("reports/release")
@@ -75,6 +76,20 @@ def not_applicable_section(skipped: list[StageNotApplicable], gates: list[GateRe
     rows += [[f"gate {g.gate}", n.item, n.reason] for g in gates for n in g.not_applicable]
     rows += [[s.stage, "(whole stage)", s.reason] for s in skipped]
     return ("Not applicable", rows)
+
+
+def coverage_section(cover: Coverage) -> tuple[str, list[list[str]]]:
+    empty = cover.empty_cells
+    return (f"Coverage: {len(empty)} of {len(cover.cells)} cells empty "
+            f"({' x '.join(f'{len(cover.values[d])} {d}' for d in cover.dimensions)}; the next collection plan)",
+            [[*cover.dimensions, "collected", "admitted"]] +
+            [[short_epoch(c.values[d]) if d == "calibration_epoch" else c.values[d] for d in cover.dimensions]
+             + [str(c.collected), str(c.admitted)] for c in cover.cells])
+
+
+def short_epoch(value: str) -> str:
+    """An episode's epoch key joins one epoch id per entity (entity@epoch); show the distinct epochs once."""
+    return "|".join(sorted({part.split("@", 1)[-1] for part in value.split("|")}))
 
 
 def build_sections(title: str) -> list[tuple[str, list[list[str]] | str]]:
@@ -130,6 +145,7 @@ def build_sections(title: str) -> list[tuple[str, list[list[str]] | str]]:
                      [[s.name, s.question, s.holdout_unit, str(len(s.train)), str(len(s.test)), str(len(s.excluded)),
                        "empty" if s.audit.empty else json.dumps(s.audit.overlaps), s.query_hash[:12]]
                       for s in splits]))
+    sections.append(coverage_section(read_model(COVERAGE, Coverage)))
     skipped = [r for r in (read_not_applicable(d) for d in (SPLITS, RELEASE.parent)) if r is not None]
     if skipped or any(g.not_applicable for g in gates):
         sections.append(not_applicable_section(skipped, gates))

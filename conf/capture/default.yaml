@@ -4,7 +4,7 @@ defaults:
 
 seed: 7
 session_id: session_001
-scene_ids: [cell_a]             # one collection block per operator and scene
+scene_ids: [cell_a, cell_b]     # one collection block per operator and scene
 roster: [op_alice, op_bob, op_carol]   # who collects this session; one block per operator and scene
 operators:                    # habits of every operator the cell knows
   op_alice: {speed_scale: 1.0, tremor_mm: 0.3, overshoot_mm: 3.0, hesitation_s: 0.3}
@@ -13,7 +13,7 @@ operators:                    # habits of every operator the cell knows
              reclutch_in_transport: false}
 object_instances: [peg_square_20, peg_round_18]
 initial_state_bins: [centre]
-episodes_per_cell: 2          # per operator x object instance
+episodes_per_cell: 1          # per operator x scene x object instance
 rates_hz: {device: 100, control: 50, joint_state: 100, gripper: 10, force: 100, camera: 20}
 image: {width: 96, height: 96}
 clocks:                       # true offsets/drift of each domain vs the host; the recorder estimates them

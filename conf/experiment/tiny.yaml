@@ -1,7 +1,11 @@
 # @package _global_
+defaults:
+  - override /split/splits: single_scene
+
 # Smallest run that still exercises every stage: used by the end-to-end tests.
 capture:
   episodes_per_cell: 1
+  scene_ids: [cell_a]
   roster: [op_alice, op_bob]
   operators:
     op_alice: {speed_scale: 1.4, tremor_mm: 0.3, overshoot_mm: 3.0, hesitation_s: 0.0}
@@ -9,9 +13,6 @@ capture:
   calibration: {board_views: 24, probe_views: 2}
 calibrate:
   min_views: 6
-split:
-  splits:
-    split_in_domain: {holdout_unit: episode, test_fraction: 0.25}
 train:
   steps: 2
   batch_size: 2

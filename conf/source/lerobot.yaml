@@ -1,3 +1,9 @@
+# @package _global_
 # A LeRobotDataset v3 directory written by someone else; features are imported verbatim as lerobot.* streams.
-kind: lerobot
-path: data/import/lerobot
+defaults:
+  - override /split/splits: in_domain   # the files name no operator, object or scene to hold out
+
+source:
+  kind: lerobot
+  path: data/import/lerobot
+  collection_plan: {}           # no plan is known for recordings made elsewhere

@@ -1,0 +1,5 @@
+# A collection in one scene: every question but a new scene.
+split_in_domain: {holdout_unit: episode, test_fraction: 0.25}
+split_new_object: {holdout_unit: object_instance, test_fraction: 0.5}
+split_new_operator: {holdout_unit: operator_id, test_fraction: 0.33}
+split_new_epoch: {holdout_unit: calibration_epoch, test_fraction: 0.33}
