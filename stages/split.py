@@ -27,6 +27,7 @@ from demogate.verdicts import combined_verdicts, ingest_as_gate, read_gates
 from schemas.aligned import AlignedIndex
 from schemas.common import AuthorityState, StrictModel, Verdict
 from schemas.gates import GateReport
+from schemas.imported import ImportedEpisodeRecord
 from schemas.raw import EpisodeRecord
 from schemas.split import AUDIT_UNITS, Coverage, CoverageCell, Exclusion, HoldoutUnit, OverlapAudit, SplitManifest
 
@@ -48,6 +49,7 @@ QUESTIONS = {
 ASSISTED_STATES = {AuthorityState.POLICY_AUTONOMOUS, AuthorityState.INTERVENTION_REQUESTED,
                    AuthorityState.HUMAN_RECOVERY, AuthorityState.HUMAN_CORRECTION}
 NO_BLOCK = "(no block)"
+UNKNOWN = "unknown"
 
 
 class SplitSpec(StrictModel):
@@ -74,12 +76,17 @@ class SplitParams(StrictModel):
     split: SplitConfig
 
 
-def outcome_of(record: EpisodeRecord) -> str:
-    """unassisted_success, assisted_success (anyone but the demonstrator held authority) or failure."""
-    success = record.evaluation.success if record.evaluation is not None else record.outcome.operator_success
+def outcome_of(record: EpisodeRecord | ImportedEpisodeRecord) -> str:
+    """unassisted_success, assisted_success (anyone but the demonstrator held authority), failure or unknown."""
+    if record.evaluation is not None:
+        success = record.evaluation.success
+    elif record.outcome is not None:
+        success = record.outcome.operator_success
+    else:
+        return UNKNOWN  # nothing records how the episode ended (imported data)
     if not success:
         return "failure"
-    assisted = any(t.to_state in ASSISTED_STATES for t in record.authority_transitions)
+    assisted = any(t.to_state in ASSISTED_STATES for t in record.authority_transitions or [])
     return "assisted_success" if assisted else "unassisted_success"
 
 
@@ -90,13 +97,12 @@ def unit_values(store: RawStore, index: AlignedIndex, uuids: list[str]) -> dict[
     for uuid in uuids:
         record = store.record(uuid)
         out["episode"][uuid] = uuid
-        out["object_instance"][uuid] = record.object_instance
-        out["operator_id"][uuid] = record.operator_id
-        out["scene_id"][uuid] = record.scene_id
-        out["block_id"][uuid] = record.block_id
+        for unit in ("object_instance", "operator_id", "scene_id", "block_id"):
+            value = getattr(record, unit)
+            out[unit][uuid] = UNKNOWN if value is None else str(value)  # imported records may not name them
         # An unaligned episode has no epochs resolved; its block stands for them.
         out["calibration_epoch"][uuid] = "|".join(sorted(epochs.get(uuid, {}).values())) or record.block_id
-        out["initial_state_bin"][uuid] = record.reset.initial_state_bin
+        out["initial_state_bin"][uuid] = record.reset.initial_state_bin if record.reset is not None else UNKNOWN
         out["outcome"][uuid] = outcome_of(record)
     return out
 
