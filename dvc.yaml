@@ -66,8 +66,9 @@ stages:
     metrics: [{summaries/split.json: {cache: false}}]
   convert:
     cmd: python -m stages.convert
-    deps: [stages/convert.py, demogate/lerobot_io.py, demogate/video.py, schemas, requirements.lock,
-           data/raw_store, data/aligned, data/splits, reports/gates/gate_a.json, reports/gates/gate_b.json,
+    deps: [stages/convert.py, demogate/lerobot_io.py, demogate/video.py, demogate/release_manifest.py,
+           demogate/sim/kinematics.py, demogate/sim/scene.py, demogate/sim/safety.py, schemas, requirements.lock,
+           data/raw_store, data/aligned, data/calibration, data/splits, reports/gates/gate_a.json, reports/gates/gate_b.json,
            reports/gates/gate_c.json, reports/gates/gate_d.json]
     params: [robot, task, convert]
     outs: [data/release, {data/release_lineage.json: {cache: false}}]

@@ -1,9 +1,10 @@
 """convert: write the admitted, aligned episodes as a LeRobotDataset v3 release with its manifest.
 
 ``action`` is the sent action (joint targets + gripper); raw, mapped, projection
-delta, authority, ages, uncertainties and masks travel as ``demogate.*`` features
-that LeRobot's policy mapping never mistakes for inputs or targets. Frames come
-from the raw videos by the aligned frame index; nothing is zero-filled.
+delta, authority, calibration epoch, ages, uncertainties and masks travel as
+``demogate.*`` features that LeRobot's policy mapping never mistakes for inputs or
+targets. Frames come from the raw videos by the aligned frame index; nothing is
+zero-filled. The manifest's sections are measured by ``demogate.release_manifest``.
 """
 
 from __future__ import annotations
@@ -17,8 +18,20 @@ import numpy as np
 
 from demogate.errors import InputError
 from demogate.io import column_array, read_model, read_table, sha256_file, sha256_json, write_json, write_model
-from demogate.lerobot_io import AlignedEpisodeFrames, build_features, write_dataset
+from demogate import release_manifest as rm
+from demogate.lerobot_io import (
+    ACTION_KEY,
+    EPISODE_UUID_INDEX_KEY,
+    IMAGE_PREFIX,
+    T_EVENT_KEY,
+    AlignedEpisodeFrames,
+    DatasetSummary,
+    build_features,
+    write_dataset,
+)
 from demogate.rawstore import RawStore
+from demogate.sim.kinematics import ForwardKinematics
+from demogate.sim.safety import SafetyLimits
 from demogate.stage import (
     atomic_outputs,
     load_params,
@@ -28,18 +41,29 @@ from demogate.stage import (
     run_stage,
     write_not_applicable,
 )
-from demogate.verdicts import combined_verdicts, read_gates
+from demogate.verdicts import combined_verdicts
 from demogate.video import decode_video
 from schemas.aligned import MASK_KINDS, AlignedIndex
 from schemas.common import AUTHORITY_CODES, StrictModel
 from schemas.config import RobotConfig, TaskCard
-from schemas.release import FeatureEntry, ReleaseEpisode, ReleaseLineage, ReleaseManifest
+from schemas.calibration import CalibrationRegistry
+from schemas.gates import GateReport
+from schemas.release import (
+    CALIBRATION_EPOCH_KEY,
+    CALIBRATION_EPOCH_TABLE_FILE,
+    CalibrationEpochTable,
+    CodeProvenance,
+    ReleaseEpisode,
+    ReleaseLineage,
+    ReleaseManifest,
+)
 from schemas.split import SplitManifest
 
 STORE = Path("data/raw_store")
 ALIGNED = Path("data/aligned")
 SPLITS = Path("data/splits")
 GATES = [Path(f"reports/gates/gate_{g}.json") for g in "abcd"]
+REGISTRY = Path("data/calibration/registry.json")
 LOCK_FILE = Path("requirements.lock")
 OUT = Path("data/release")
 LINEAGE = Path("data/release_lineage.json")
@@ -47,6 +71,8 @@ SUMMARY = Path("summaries/convert.json")
 
 # Params sections that shaped the release (train/evaluate/report do not).
 UPSTREAM_PARAMS = ("robot", "task", "capture", "ingest", "calibrate", "align", "qa", "split", "convert")
+# The safety projection clamps joint targets this far inside the model's ranges: such a command is saturated.
+JOINT_SATURATION_TOLERANCE_RAD = SafetyLimits().joint_margin_rad + 1e-6
 MASKED_STREAMS = ("camera.scene", "joint_state", "gripper_state", "force", "action.sent", "action.mapped",
                   "teleop.raw")
 
@@ -68,7 +94,9 @@ def stream_key(stream: str) -> str:
     return stream.replace(".", "_")
 
 
-def episode_frames(store: RawStore, aligned_dir: Path, uuid: str, file: str, task: str) -> AlignedEpisodeFrames:
+def episode_frames(store: RawStore, aligned_dir: Path, uuid: str, file: str, task: str,
+                   calibration_epoch: int) -> AlignedEpisodeFrames:
+    """``calibration_epoch``: the episode's row in the release's calibration epoch table."""
     table = read_table(aligned_dir / "episodes" / file)
     record = store.record(uuid)
     n = table.num_rows
@@ -92,6 +120,7 @@ def episode_frames(store: RawStore, aligned_dir: Path, uuid: str, file: str, tas
         "demogate.projection_delta": col("action.sent.projection_delta").astype(np.float32),
         "demogate.wrench": col("force.wrench").astype(np.float32),
         "demogate.authority": authority,
+        CALIBRATION_EPOCH_KEY: np.full((n, 1), calibration_epoch, np.int64),
         "demogate.age": np.stack([col(f"{s}.age") for s in MASKED_STREAMS], axis=1).astype(np.float32),
         "demogate.uncertainty": np.stack([col(f"{s}.u") for s in MASKED_STREAMS], axis=1).astype(np.float32),
     }
@@ -103,6 +132,7 @@ def episode_frames(store: RawStore, aligned_dir: Path, uuid: str, file: str, tas
 
 
 def feature_dictionary(joint_names: list[str], cameras: dict[str, tuple[int, int, int]]):
+    """LeRobot features, and per feature its (unit, frame, source) for the manifest's dictionary."""
     n = len(joint_names)
     names = list(joint_names) + ["gripper"]
     stream_names = [stream_key(s) for s in MASKED_STREAMS]
@@ -112,6 +142,7 @@ def feature_dictionary(joint_names: list[str], cameras: dict[str, tuple[int, int
         "demogate.projection_delta": ("float32", (n,), list(joint_names)),
         "demogate.wrench": ("float32", (6,), ["fx", "fy", "fz", "tx", "ty", "tz"]),
         "demogate.authority": ("int64", (1,), None),
+        CALIBRATION_EPOCH_KEY: ("int64", (1,), None),
         "demogate.age": ("float32", (len(MASKED_STREAMS),), stream_names),
         "demogate.uncertainty": ("float32", (len(MASKED_STREAMS),), stream_names),
     }
@@ -126,16 +157,21 @@ def feature_dictionary(joint_names: list[str], cameras: dict[str, tuple[int, int
         "demogate.projection_delta": ("rad", "joint", "action.sent.projection_delta"),
         "demogate.wrench": ("N|N*m", "tcp", "force.wrench"),
         "demogate.authority": ("code", None, "episode.authority_transitions"),
+        CALIBRATION_EPOCH_KEY: ("index", None, f"calibrate: episode -> epoch links; rows of "
+                                               f"{CALIBRATION_EPOCH_TABLE_FILE}"),
         "demogate.age": ("s", None, "align: t - t_event per stream"),
         "demogate.uncertainty": ("s", None, "align: u_clock + u_exposure + u_transport per stream"),
         "demogate.t_event": ("s", "host", "align: master frame event time"),
+        "demogate.episode_uuid_index": ("index", None, "rows of meta/demogate_episodes.json"),
     }
-    dictionary = {}
-    for key, ft in features.items():
-        unit, frame, source = units.get(key, ("bool" if ft["dtype"] == "bool" else "pixel", None, key))
-        dictionary[key] = FeatureEntry(dtype=ft["dtype"], shape=list(ft["shape"]), names=ft.get("names"),
-                                       unit=unit, frame=frame, source=source)
-    return features, dictionary
+    return features, units
+
+
+def robot_joint_limits(robot: str, joint_names: list[str]) -> tuple[np.ndarray | None, str]:
+    fk = ForwardKinematics(robot)
+    if list(fk.joint_names) != list(joint_names):
+        return None, f"the {robot} model's joints {list(fk.joint_names)} are not the recorded {joint_names}"
+    return fk.joint_limits, f"joint ranges of the {robot} MuJoCo model"
 
 
 def convert(params: ConvertParams, out_dir: Path) -> tuple[ReleaseManifest, int]:
@@ -151,70 +187,87 @@ def convert(params: ConvertParams, out_dir: Path) -> tuple[ReleaseManifest, int]
         raise InputError(ALIGNED / "index.json", f"split episodes {missing[:2]} were never aligned", field="episodes")
     first = store.record(admitted[0])
     cameras = {c.name: (c.height, c.width, 3) for c in first.cameras}
-    features, dictionary = feature_dictionary(first.joint_names, cameras)
+    features, units = feature_dictionary(first.joint_names, cameras)
     fps = int(round(index.fps))
+    table, epoch_rows = rm.epoch_table([by_uuid[u].calibration_epochs for u in admitted])
+    epoch_of = dict(zip(admitted, epoch_rows))
+    ranges = rm.RangeAccumulator()
 
     def frames():
         for i, uuid in enumerate(admitted):
             progress("convert", i + 1, len(admitted), uuid)
-            yield episode_frames(store, ALIGNED, uuid, by_uuid[uuid].file, params.task.instruction)
+            ep = episode_frames(store, ALIGNED, uuid, by_uuid[uuid].file, params.task.instruction, epoch_of[uuid])
+            measure_frames(ranges, ep, i)
+            yield ep
 
     summary = write_dataset(out_dir / "dataset", params.convert.repo_id, fps, features, frames(),
                             robot_type=params.robot.name, video_codec=params.convert.video_codec)
-    gates = read_gates(GATES)
-    verdicts = combined_verdicts(gates, admitted)
-    episodes = []
-    for lerobot_index, uuid in enumerate(summary.episode_uuids):
-        record = store.record(uuid)
-        episodes.append(ReleaseEpisode(
-            episode_uuid=uuid, lerobot_index=lerobot_index, operator_id=record.operator_id,
-            object_instance=record.object_instance, scene_id=record.scene_id, block_id=record.block_id,
-            calibration_epochs=by_uuid[uuid].calibration_epochs, verdict=verdicts[uuid][0].value,
-            n_frames=summary.frames_per_episode[lerobot_index], raw_hashes=by_uuid[uuid].raw_hashes))
-    stream_health = {}
-    for entry in index.episodes:
-        for s in entry.streams:
-            h = stream_health.setdefault(s.stream, {"age_p50_s_max": 0.0, "age_max_s": 0.0, "missing_frames": 0.0,
-                                                    "stale_frames": 0.0, "offset_uncertainty_s_max": 0.0})
-            h["age_p50_s_max"] = max(h["age_p50_s_max"], s.age_p50_s)
-            h["age_max_s"] = max(h["age_max_s"], s.age_max_s)
-            h["missing_frames"] += s.mask_counts.get("missing", 0)
-            h["stale_frames"] += s.mask_counts.get("stale", 0)
-            h["offset_uncertainty_s_max"] = max(h["offset_uncertainty_s_max"], s.offset_uncertainty_s)
-    projected, total, delta = 0, 0, []
-    safety = {}
-    for uuid in admitted:
-        sent = read_table(store.path(uuid, "action.sent.parquet"))
-        codes = column_array(sent, "rejection_code")
-        projected += int(np.sum(codes != "none"))
-        total += len(codes)
-        delta.append(np.abs(column_array(sent, "projection_delta")).max(axis=1))
-        for event in store.record(uuid).safety_events:
-            safety[event.kind.value] = safety.get(event.kind.value, 0) + 1
-    delta = np.concatenate(delta)
+    write_model(out_dir / "dataset" / CALIBRATION_EPOCH_TABLE_FILE, CalibrationEpochTable(entries=table))
+    manifest = release_manifest(params, store, index, splits, summary, features, units, ranges, table, epoch_of,
+                                out_dir)
+    write_model(out_dir / "manifest.json", manifest)
+    return manifest, summary.n_frames
+
+
+def measure_frames(ranges: rm.RangeAccumulator, ep: AlignedEpisodeFrames, uuid_index: int) -> None:
+    ranges.update("observation.state", ep.state)
+    ranges.update(ACTION_KEY, ep.action)
+    ranges.update(T_EVENT_KEY, ep.t)
+    ranges.update(EPISODE_UUID_INDEX_KEY, np.full(1, uuid_index))
+    for camera, images in ep.images.items():
+        ranges.update(IMAGE_PREFIX + camera, images, image=True)
+    for key, values in ep.extras.items():
+        ranges.update(key, values)
+
+
+def release_manifest(params: ConvertParams, store: RawStore, index: AlignedIndex, splits: dict[str, SplitManifest],
+                     summary: DatasetSummary, features: dict, units: dict, ranges: rm.RangeAccumulator,
+                     table: list[dict[str, str]], epoch_of: dict[str, int], out_dir: Path) -> ReleaseManifest:
+    released = summary.episode_uuids
+    by_uuid = {e.episode_uuid: e for e in index.episodes}
+    records = [store.record(u) for u in released]
+    joint_limits, joint_source = robot_joint_limits(params.robot.name, records[0].joint_names)
+    gates = [(p, read_model(p, GateReport)) for p in GATES]
+    verdicts = combined_verdicts([g for _, g in gates], released)
+    episodes = [ReleaseEpisode(
+        episode_uuid=uuid, lerobot_index=i, operator_id=r.operator_id, object_instance=r.object_instance,
+        scene_id=r.scene_id, block_id=r.block_id, calibration_epochs=by_uuid[uuid].calibration_epochs,
+        calibration_epoch_index=epoch_of[uuid], verdict=verdicts[uuid][0].value,
+        n_frames=summary.frames_per_episode[i], raw_hashes=by_uuid[uuid].raw_hashes)
+        for i, (uuid, r) in enumerate(zip(released, records))]
+    projection = rm.ProjectionAccumulator(joint_limits, joint_source, JOINT_SATURATION_TOLERANCE_RAD)
+    for record in records:
+        files = store.entry(record.episode_uuid).files
+        projection.add(record, {s.name: store.path(record.episode_uuid, s.file)
+                                for s in record.streams if s.file in files})
+    limits = rm.feature_limits(records[0], features, joint_limits, joint_source, len(table), len(released))
     params_all = read_params()
     upstream = {k: params_all[k] for k in UPSTREAM_PARAMS if k in params_all}
-    manifest = ReleaseManifest(
+    return ReleaseManifest(
         version=params.convert.version, parent_version=params.convert.parent_version,
-        repo_id=params.convert.repo_id, dataset_dir="dataset", fps=fps, robot=params.robot.name,
-        task_card=params.task.model_dump(), features=dictionary, episodes=episodes,
-        calibration_epochs=sorted({e for ep in episodes for e in ep.calibration_epochs.values()}),
-        splits={name: s.query_hash for name, s in splits.items()},
-        gate_verdicts={g.gate: {e.episode_uuid: e.verdict.value for e in g.episodes} for g in gates},
-        stream_health=stream_health,
-        projection={"projected_fraction": projected / max(total, 1), "max_delta_rad": float(delta.max()),
-                    "mean_delta_rad": float(delta.mean())},
-        safety_counts=safety,
+        repo_id=params.convert.repo_id, dataset_dir="dataset", fps=summary.fps, robot=params.robot.name,
+        task_card=params.task.model_dump(), features=rm.feature_entries(features, units, ranges, limits),
+        episodes=episodes,
+        calibration=rm.calibration_manifest(read_model(REGISTRY, CalibrationRegistry), sha256_file(REGISTRY), table,
+                                            [e.calibration_epochs for e in episodes]),
+        code=CodeProvenance(
+            commit_location=f"{LINEAGE} (code_commit, code_dirty)", source_sha256=rm.source_sha256(Path.cwd()),
+            lock_file_sha256=sha256_file(LOCK_FILE) if LOCK_FILE.exists() else None,
+            lock_file_unknown_reason=None if LOCK_FILE.exists() else f"{LOCK_FILE} not found",
+            lerobot_version=importlib.metadata.version("lerobot"), recorders=rm.recorder_entries(records)),
+        streams=rm.stream_summaries([by_uuid[u] for u in released]),
+        projection=projection.summary(),
+        authority=rm.authority_summary(records),
+        outcome=rm.outcome_summary(records),
+        reset=rm.reset_summary(records, params.task.initial_state_bins),
+        splits=rm.split_summaries(splits, out_dir, "dataset"),
+        gates=rm.gate_summaries(gates, released),
         params_hash=sha256_json(upstream),
         input_hashes={"raw_store_manifest": sha256_file(STORE / "manifest.json"),
                       "aligned_index": sha256_file(ALIGNED / "index.json"),
+                      "calibration_registry": sha256_file(REGISTRY),
                       **{f"split:{n}": s.query_hash for n, s in splits.items()}},
-        lock_file_sha256=sha256_file(LOCK_FILE) if LOCK_FILE.exists() else "missing",
-        lerobot_version=importlib.metadata.version("lerobot"),
-        recorder_versions=sorted({store.record(u).recorder_version for u in admitted}),
     )
-    write_model(out_dir / "manifest.json", manifest)
-    return manifest, summary.n_frames
 
 
 def git_state() -> tuple[str, bool]:

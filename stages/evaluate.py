@@ -79,7 +79,7 @@ def evaluate(params: EvaluateParams) -> tuple[EvalMetrics, dict]:
         if not split_file.is_file():
             raise InputError(split_file, f"split {name!r} not found", field="evaluate.splits")
         split = read_model(split_file, SplitManifest)
-        if manifest.splits.get(name) != split.query_hash:
+        if manifest.split_query_hash(name) != split.query_hash:
             raise InputError(split_file, "split differs from the one frozen in the release", field="query_hash")
         overlap = set(split.test) & set(trained["train_episodes"])
         if overlap:

@@ -49,24 +49,103 @@ def pinned_versions() -> dict[str, str]:
 
 
 def release_sections(manifest: ReleaseManifest, lineage: ReleaseLineage) -> list:
+    code = manifest.code
     return [("Dataset version", [
         ["field", "value"], ["version", manifest.version], ["parent version", str(manifest.parent_version)],
         ["repo id", manifest.repo_id], ["robot", manifest.robot], ["task card", manifest.task_card["card_version"]],
         ["episodes", str(len(manifest.episodes))], ["frames", str(sum(e.n_frames for e in manifest.episodes))],
         ["fps", str(manifest.fps)], ["code commit", lineage.code_commit + (" (dirty)" if lineage.code_dirty else "")],
-        ["lock file sha256", manifest.lock_file_sha256[:16]], ["params hash", manifest.params_hash[:16]],
-        ["recorder", ", ".join(manifest.recorder_versions)]])]
+        ["source sha256", code.source_sha256[:16]],
+        ["lock file sha256", (code.lock_file_sha256 or f"unknown: {code.lock_file_unknown_reason}")[:16]],
+        ["params hash", manifest.params_hash[:16]], ["lerobot", code.lerobot_version],
+        ["recorder", ", ".join(f"{r.recorder_version} (sha256 {r.recorder_sha256[:12]}, {r.episodes} episodes)"
+                               for r in code.recorders)]])]
+
+
+def _ms(value: float | None) -> str:
+    return "unknown" if value is None else f"{value * 1e3:.2f}"
+
+
+def _num(value: float | None, fmt: str = ".3f") -> str:
+    return "unknown" if value is None else format(value, fmt)
 
 
 def stream_health_section(manifest: ReleaseManifest) -> tuple:
-    def ms(value):
-        return "unknown" if value is None else f"{value * 1e3:.2f}"
-
-    return ("Stream health", [["stream", "age p50 max (ms)", "age max (ms)", "missing frames", "stale frames",
+    return ("Stream health", [["stream", "rate (Hz, nominal)", "inter-arrival p50 / p99 max (ms)", "jitter p95 (ms)",
+                               "age max (ms)", "drops", "duplicates", "reorders", "missing / stale frames",
                                "clock uncertainty max (ms)"]] +
-            [[s, f"{h['age_p50_s_max'] * 1e3:.1f}", f"{h['age_max_s'] * 1e3:.1f}", str(int(h["missing_frames"])),
-              str(int(h["stale_frames"])), ms(h["offset_uncertainty_s_max"])]
-             for s, h in manifest.stream_health.items()])
+            [[s, f"{_num(h.measured_rate_hz_median, '.2f')} ({h.nominal_rate_hz:g})",
+              f"{_ms(h.inter_arrival_p50_s_median)} / {_ms(h.inter_arrival_p99_s_max)}", _ms(h.jitter_p95_s_max),
+              _ms(h.age_max_s), str(h.drops), str(h.duplicates), str(h.reorders),
+              f"{h.missing_frames} / {h.stale_frames}", _ms(h.clock_uncertainty_s_max)]
+             for s, h in manifest.streams.items()])
+
+
+def manifest_sections(manifest: ReleaseManifest) -> list[tuple]:
+    """The manifest's seed 000 section 7.3 summaries, one table each."""
+    features = [["feature", "unit", "frame", "shape", "measured min .. max", "limit min .. max"]]
+    for key, f in manifest.features.items():
+        r = f.range
+        measured = "unknown" if r.measured_min is None else f"{min(r.measured_min):.4g} .. {max(r.measured_max):.4g}"
+        limit = r.limit_source if r.limit_min is None else f"{min(r.limit_min):.4g} .. {max(r.limit_max):.4g}"
+        features.append([key, f.unit, str(f.frame), str(f.shape), measured, limit])
+    calibration = [["epoch", "category", "algorithm", "residual", "released episodes"]]
+    calibration += [[e.epoch_id, e.category, f"{e.algorithm} ({e.algorithm_version})",
+                     "unknown" if e.residual is None or "rms_px" not in e.residual else f"{e.residual['rms_px']:.3f} px",
+                     str(e.released_episodes)] for e in manifest.calibration.epochs]
+    calibration += [[f"({category})", category, "none", reason, "0"]
+                    for category, reason in manifest.calibration.not_calibrated.items()]
+    p = manifest.projection
+    projection = [["measure", "value"], ["sent commands", str(p.sent_commands)],
+                  ["projected fraction", f"{p.projected_fraction:.4f}"]]
+    projection += [[f"rejection code {c}", f"{n.count} ({n.fraction:.4f})"] for c, n in p.by_rejection_code.items()]
+    projection += [["|delta| p95 / max, projected (rad)",
+                    f"{_num(p.delta_rad_projected.p95, '.4g')} / {_num(p.delta_rad_projected.max, '.4g')}"
+                    if p.delta_rad_projected.count else "no command was projected"]]
+    projection += [[f"saturation {s.stream}.{s.column}", f"{s.at_lower + s.at_upper} of {s.samples} "
+                    f"({s.fraction:.4f}; {s.limit_source})"] for s in p.saturation]
+    projection += [["unknown", u] for u in p.unknown]
+    a = manifest.authority
+    authority = [["measure", "value"]]
+    authority += [[f"time in {state} (s)", f"{d:.2f} ({a.episodes_in_state[state]} episodes)"]
+                  for state, d in a.duration_s.items() if a.episodes_in_state[state]]
+    authority += [["interventions (accepted)", f"{a.interventions} ({a.interventions_accepted})"],
+                  ["intervention latency p50 / max (s)",
+                   f"{_num(a.intervention_latency_s.p50)} / {_num(a.intervention_latency_s.max)}"
+                   if a.intervention_latency_s.count else "no accepted intervention"]]
+    authority += [[f"{kind} events", f"{n} ({a.episodes_with_safety_event[kind]} episodes)"]
+                  for kind, n in a.safety_counts.items()]
+    authority += [[f"unknown {field}", f"{len(uuids)} episodes"] for field, uuids in a.unknown_episodes.items()]
+    o = manifest.outcome
+    outcome = [["measure", "value"], ["evaluated episodes", f"{o.evaluated} of {o.episodes}"],
+               ["task success", f"{o.task_success} ({_num(o.task_success_rate)})"],
+               ["unassisted success", f"{o.unassisted_success} ({_num(o.unassisted_success_rate)})"],
+               ["intervention-assisted success", f"{o.assisted_success} ({_num(o.assisted_success_rate)})"
+                if o.assisted_success_rate is not None else "no episode had an intervention"],
+               ["operator / evaluator disagreements", str(len(o.operator_evaluator_disagreements))]]
+    outcome += [[f"termination {k}", str(n)] for k, n in o.termination.items()]
+    outcome += [[f"failure {k}", str(n)] for k, n in o.failure.items()]
+    r = manifest.reset
+    reset = [["measure", "value"], ["duration p50 / max (s)", f"{_num(r.duration_s.p50, '.2f')} / "
+                                                               f"{_num(r.duration_s.max, '.2f')}"],
+             ["manual adjustments", str(r.manual_adjustments)]]
+    reset += [[f"actor {k}", str(n)] for k, n in r.actor.items()]
+    reset += [[f"reason: {k}", str(n)] for k, n in r.reason.items()]
+    reset += [[f"initial-state bin {k}", str(n)] for k, n in r.initial_state_bin.items()]
+    splits = [["split", "holdout unit", "train", "test", "overlap audit", "train-only stats"]]
+    splits += [[name, s.holdout_unit, str(s.train), str(s.test), "empty" if s.overlap_audit_empty else "OVERLAP",
+                f"{s.train_stats_file} ({s.train_stats_sha256[:12]})" if s.train_stats_sha256
+                else f"{s.train_stats_file} (absent when the manifest was written)"]
+               for name, s in manifest.splits.items()]
+    gates = [["gate", "passed", "verdicts (all assessed episodes)", "failed checks", "report sha256"]]
+    gates += [[g.gate, str(g.passed), ", ".join(f"{k} {n}" for k, n in g.verdict_counts.items()),
+               ", ".join(c for c, ok in g.checks.items() if not ok) or "none", g.report_sha256[:12]]
+              for g in manifest.gates.values()]
+    return [("Observation/action dictionary", features), ("Calibration-epoch manifest", calibration),
+            ("Projection and saturation (raw -> mapped -> sent)", projection),
+            ("Authority, interventions and safety events", authority), ("Task outcome", outcome),
+            ("Resets", reset), ("Release splits and train-only statistics", splits),
+            ("Replay and gate reports in the manifest", gates)]
 
 
 def not_applicable_section(skipped: list[StageNotApplicable], gates: list[GateReport]) -> tuple:
@@ -94,6 +173,7 @@ def build_sections(title: str) -> list[tuple[str, list[list[str]] | str]]:
                      [[k, v] for k, v in pinned_versions().items()]))
     if no_release is None:
         sections.append(stream_health_section(manifest))
+        sections.extend(manifest_sections(manifest))
     sections.append(("Calibration epochs", [["epoch", "algorithm", "residual", "views", "first", "last"]] +
                      [[e.epoch_id, f"{e.algorithm} ({e.algorithm_version})",
                        f"{e.residual['rms_px']:.3f} px" if (e.residual or {}).get("rms_px") is not None else "unknown",

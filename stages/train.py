@@ -53,7 +53,7 @@ def train(params: TrainParams, out_dir: Path):
     if not split_file.is_file():
         raise InputError(split_file, f"split {cfg.split!r} not found", field="train.split")
     split = read_model(split_file, SplitManifest)
-    if manifest.splits.get(cfg.split) != split.query_hash:
+    if manifest.split_query_hash(cfg.split) != split.query_hash:
         raise InputError(split_file, "split query hash differs from the one frozen in the release manifest",
                          field="query_hash")
     by_uuid = {e.episode_uuid: e.lerobot_index for e in manifest.episodes}

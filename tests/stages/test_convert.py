@@ -1,12 +1,37 @@
-import numpy as np
+import hashlib
+import json
+from collections import Counter
 
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from demogate import release_manifest as rm
 from demogate.io import column_array, read_model, read_table
 from demogate.lerobot_io import load_dataset, read_columns
-from schemas.release import ReleaseManifest
+from demogate.rawstore import RawStore
+from demogate.sim.kinematics import ForwardKinematics
+from schemas.aligned import AlignedIndex
+from schemas.calibration import CalibrationRegistry
+from schemas.common import AuthorityState, SafetyEventKind
+from schemas.gates import GateReport
+from schemas.raw import AuthorityTransition, SafetyEvent
+from schemas.release import CALIBRATION_EPOCH_KEY, CALIBRATION_EPOCH_TABLE_FILE, CalibrationEpochTable, ReleaseManifest
+from schemas.split import SplitManifest
+from tests.helpers import run_stage
+
+
+def _manifest(project) -> ReleaseManifest:
+    return read_model(project / "data/release/manifest.json", ReleaseManifest)
+
+
+def _records(project, manifest):
+    store = RawStore(project / "data/raw_store")
+    return store, [store.record(u) for u in manifest.episode_uuids]
 
 
 def test_release_loads_with_windows_and_action_is_the_sent_action(tiny_project):
-    manifest = read_model(tiny_project / "data/release/manifest.json", ReleaseManifest)
+    manifest = _manifest(tiny_project)
     root = tiny_project / "data/release" / manifest.dataset_dir
     ds = load_dataset(root, manifest.repo_id, delta_timestamps={"action": [0.0, 1 / manifest.fps]})
     assert ds.num_episodes == len(manifest.episodes)
@@ -24,5 +49,228 @@ def test_release_loads_with_windows_and_action_is_the_sent_action(tiny_project):
     np.testing.assert_allclose(cols["action"], sent.astype(np.float32))
     np.testing.assert_allclose(cols["demogate.t_event"][:, 0], column_array(aligned, "t"))
     assert manifest.features["action"].source.startswith("action.sent")
-    assert manifest.lock_file_sha256 != "missing" and manifest.params_hash
+    assert manifest.code.lock_file_sha256 == hashlib.sha256((tiny_project / "requirements.lock").read_bytes()).hexdigest()
+    assert manifest.params_hash
     assert {"wrist", "scene"} == {k.split(".")[-1] for k in ds.meta.video_keys}
+
+
+def test_feature_ranges_are_measured_over_the_release_beside_the_robot_limits(tiny_project):
+    manifest = _manifest(tiny_project)
+    sent = []
+    for e in manifest.episodes:
+        aligned = read_table(tiny_project / "data/aligned/episodes" / f"{e.episode_uuid}.parquet")
+        sent.append(np.hstack([column_array(aligned, "action.sent.joint_target"),
+                               column_array(aligned, "action.sent.gripper_target").reshape(-1, 1)]))
+    sent = np.vstack(sent).astype(np.float32)
+    action = manifest.features["action"].range
+    np.testing.assert_allclose(action.measured_min, sent.min(axis=0))
+    np.testing.assert_allclose(action.measured_max, sent.max(axis=0))
+    limits = ForwardKinematics(manifest.robot).joint_limits
+    np.testing.assert_allclose(action.limit_min[:-1], limits[:, 0])
+    np.testing.assert_allclose(action.limit_max[:-1], limits[:, 1])
+    assert np.all(np.array(action.measured_min) >= np.array(action.limit_min))
+    assert np.all(np.array(action.measured_max) <= np.array(action.limit_max))
+    # Every feature has a range entry; where no limit exists the entry says why rather than inventing one.
+    for key, entry in manifest.features.items():
+        assert entry.range.measured_min is not None, key
+        assert (entry.range.limit_min is None) == entry.range.limit_source.startswith("no declared limit"), key
+
+
+def test_each_sample_names_its_calibration_epochs(tiny_project):
+    manifest = _manifest(tiny_project)
+    root = tiny_project / "data/release" / manifest.dataset_dir
+    table = read_model(root / CALIBRATION_EPOCH_TABLE_FILE, CalibrationEpochTable)
+    registry = read_model(tiny_project / "data/calibration/registry.json", CalibrationRegistry)
+    links = {link.episode_uuid: link.epochs for link in registry.links}
+    ds = load_dataset(root, manifest.repo_id)
+    assert CALIBRATION_EPOCH_KEY in ds.features
+    for e in manifest.episodes:
+        column = read_columns(ds, [CALIBRATION_EPOCH_KEY], episode_index=e.lerobot_index)[CALIBRATION_EPOCH_KEY]
+        assert len(set(column.ravel().tolist())) == 1
+        assert table.entries[int(column[0, 0])] == links[e.episode_uuid]
+    assert len({json.dumps(links[u], sort_keys=True) for u in manifest.episode_uuids}) == len(table.entries) >= 2
+    by_id = {e.epoch_id: e for e in registry.epochs}
+    released = Counter(epoch for u in manifest.episode_uuids for epoch in links[u].values())
+    assert {e.epoch_id for e in manifest.calibration.epochs} == set(released)
+    for epoch in manifest.calibration.epochs:
+        source = by_id[epoch.epoch_id]
+        assert (epoch.entity, epoch.algorithm, epoch.residual, epoch.first_episode, epoch.last_episode) == (
+            source.entity, source.algorithm, source.residual, source.first_episode, source.last_episode)
+        assert epoch.released_episodes == released[epoch.epoch_id]
+    assert {e.category for e in manifest.calibration.epochs} == {"camera", "hand_eye"}
+    assert set(manifest.calibration.not_calibrated) == {"robot", "teleoperator"}
+
+
+def test_stream_summaries_count_what_the_raw_tables_hold(tiny_project):
+    manifest = _manifest(tiny_project)
+    store, records = _records(tiny_project, manifest)
+    for name, summary in manifest.streams.items():
+        drops = duplicates = 0
+        for record in records:
+            spec = record.stream(name)
+            seq = column_array(read_table(store.path(record.episode_uuid, spec.file)), "seq")
+            unique = np.unique(seq)
+            drops += int(np.sum(np.diff(unique) - 1))
+            duplicates += len(seq) - len(unique)
+        assert (summary.drops, summary.duplicates) == (drops, duplicates), name
+        assert summary.episodes == len(records)
+    index = read_model(tiny_project / "data/aligned/index.json", AlignedIndex)
+    wrist = [e.stream("camera.wrist") for e in index.episodes if e.episode_uuid in manifest.episode_uuids]
+    assert manifest.streams["camera.wrist"].clock_uncertainty_s_max == max(s.offset_uncertainty_s for s in wrist)
+    assert manifest.streams["camera.wrist"].jitter_p95_s_max > 0
+
+
+def test_projection_authority_outcome_and_reset_are_recounted_from_raw_records(tiny_project):
+    manifest = _manifest(tiny_project)
+    store, records = _records(tiny_project, manifest)
+    codes = Counter()
+    for record in records:
+        codes.update(column_array(read_table(store.path(record.episode_uuid, "action.sent.parquet")),
+                                  "rejection_code").tolist())
+    assert {c: n.count for c, n in manifest.projection.by_rejection_code.items()} == dict(codes)
+    assert manifest.projection.sent_commands == sum(codes.values())
+    assert {(s.stream, s.column) for s in manifest.projection.saturation} == {
+        ("teleop.raw", "axes"), ("action.mapped", "joint_target"), ("action.sent", "joint_target")}
+    safety = Counter(e.kind.value for r in records for e in r.safety_events)
+    assert manifest.authority.safety_counts == {k.value: safety.get(k.value, 0) for k in SafetyEventKind}
+    demo = sum(t2.t_event - t1.t_event for r in records
+               for t1, t2 in zip(r.authority_transitions, r.authority_transitions[1:])
+               if t1.to_state == AuthorityState.HUMAN_DEMO)
+    assert np.isclose(manifest.authority.duration_s["HUMAN_DEMO"], demo)
+    assert manifest.outcome.task_success == sum(r.evaluation.success for r in records)
+    assert manifest.outcome.termination == dict(Counter(r.outcome.termination for r in records))
+    assert manifest.reset.actor == dict(Counter(r.reset.reset_actor for r in records))
+    bins = Counter(r.reset.initial_state_bin for r in records)
+    assert {b: n for b, n in manifest.reset.initial_state_bin.items() if n} == dict(bins)
+    assert set(manifest.reset.empty_initial_state_bins) == set(manifest.task_card["initial_state_bins"]) - set(bins)
+    assert manifest.code.recorders[0].recorder_sha256 == hashlib.sha256(records[0].recorder_version.encode()).hexdigest()
+
+
+def test_splits_and_gate_reports_are_carried_with_their_hashes(tiny_project):
+    manifest = _manifest(tiny_project)
+    for path in sorted((tiny_project / "data/splits").glob("*.json")):
+        split = read_model(path, SplitManifest)
+        entry = manifest.splits[split.name]
+        assert (entry.query_hash, entry.train, entry.test, entry.overlap_audit_empty) == (
+            split.query_hash, len(split.train), len(split.test), split.audit.empty)
+        assert entry.train_stats_file.endswith(f"meta/demogate_stats/{split.name}.json")
+        stats = tiny_project / "data/release" / entry.train_stats_file
+        assert entry.train_stats_sha256 == (hashlib.sha256(stats.read_bytes()).hexdigest() if stats.is_file()
+                                            else None)
+    for g in "abcd":
+        path = tiny_project / f"reports/gates/gate_{g}.json"
+        report = read_model(path, GateReport)
+        summary = manifest.gates[report.gate]
+        assert summary.report_sha256 == hashlib.sha256(path.read_bytes()).hexdigest()
+        assert summary.verdict_counts == dict(Counter(e.verdict.value for e in report.episodes))
+        assert set(summary.episodes) == set(manifest.episode_uuids)
+
+
+def test_a_protective_stop_and_projected_commands_show_in_the_manifest(project_copy):
+    """Defects written into one stored raw record (the store's immutability bypassed on purpose)."""
+    before = _manifest(project_copy)
+    store_manifest = json.loads((project_copy / "data/raw_store/manifest.json").read_text())
+    entry = next(e for e in store_manifest["episodes"] if e["episode_uuid"] == before.episode_uuids[0])
+    objects = project_copy / "data/raw_store/objects"
+    record_path = objects / entry["files"]["episode.json"][:2] / entry["files"]["episode.json"]
+    record = json.loads(record_path.read_text())
+    t_stop = (record["t_start"] + record["t_end"]) / 2
+    end = record["authority_transitions"][-1]
+    record["authority_transitions"].insert(-1, {
+        "from_state": "HUMAN_DEMO", "to_state": "PROTECTIVE_STOP", "requester": "supervisor", "approver": "supervisor",
+        "reason": "force limit", "t_event": t_stop, "sent_seq": None})
+    end["from_state"] = "PROTECTIVE_STOP"
+    record["safety_events"].append({"kind": "protective_stop", "t_event": t_stop, "code": "force_limit"})
+    record["evaluation"].update(success=False, failure="safety_stop")
+    record_path.chmod(0o644)
+    record_path.write_text(json.dumps(record))
+    sent_path = objects / entry["files"]["action.sent.parquet"][:2] / entry["files"]["action.sent.parquet"]
+    sent_path.chmod(0o644)
+    table = pq.read_table(sent_path)
+    codes = table.column("rejection_code").to_pylist()
+    projected = list(range(10, 10 + len(codes) // 4))
+    for i in projected:
+        codes[i] = "joint_limit"
+    table = table.set_column(table.column_names.index("rejection_code"), "rejection_code", pa.array(codes))
+    pq.write_table(table, sent_path)
+
+    run_stage(project_copy, "convert")
+    after = _manifest(project_copy)
+    assert after.authority.safety_counts["protective_stop"] == before.authority.safety_counts["protective_stop"] + 1
+    assert after.authority.episodes_in_state["PROTECTIVE_STOP"] == before.authority.episodes_in_state[
+        "PROTECTIVE_STOP"] + 1
+    assert np.isclose(after.authority.duration_s["PROTECTIVE_STOP"] - before.authority.duration_s["PROTECTIVE_STOP"],
+                      end["t_event"] - t_stop)
+    assert after.outcome.task_success == before.outcome.task_success - 1
+    assert after.outcome.failure.get("safety_stop", 0) == before.outcome.failure.get("safety_stop", 0) + 1
+    assert set(after.outcome.operator_evaluator_disagreements) - set(before.outcome.operator_evaluator_disagreements) \
+        == {entry["episode_uuid"]}
+    gained = after.projection.by_rejection_code["joint_limit"].count - (
+        before.projection.by_rejection_code["joint_limit"].count if "joint_limit" in before.projection.by_rejection_code
+        else 0)
+    assert gained == len(projected)
+    assert after.projection.projected == before.projection.projected + len(projected)
+
+
+def test_interventions_count_latency_and_assisted_success_from_the_transitions(tiny_project):
+    manifest = _manifest(tiny_project)
+    _, records = _records(tiny_project, manifest)
+    clean = rm.authority_summary(records)
+    assert clean.interventions == 0 and clean.intervention_latency_s.count == 0
+    base = records[0]
+    t0, t_end = base.t_start, base.authority_transitions[-1].t_event
+    request, accept = t0 + 2.0, t0 + 2.35
+
+    def tr(frm, to, t):
+        return AuthorityTransition(from_state=frm, to_state=to, requester="x", approver="y", reason="test", t_event=t,
+                                   sent_seq=None)
+
+    S = AuthorityState
+    chain = [tr(None, S.POLICY_AUTONOMOUS, t0), tr(S.POLICY_AUTONOMOUS, S.INTERVENTION_REQUESTED, request),
+             tr(S.INTERVENTION_REQUESTED, S.HUMAN_RECOVERY, accept), tr(S.HUMAN_RECOVERY, S.HUMAN_CORRECTION, t0 + 3),
+             tr(S.HUMAN_CORRECTION, S.RETURN_PENDING, t0 + 4), tr(S.RETURN_PENDING, S.POLICY_AUTONOMOUS, t0 + 4.5),
+             tr(S.POLICY_AUTONOMOUS, S.INTERVENTION_REQUESTED, t0 + 6),
+             tr(S.INTERVENTION_REQUESTED, S.EPISODE_TERMINATED, t_end)]
+    watchdog = SafetyEvent(kind=SafetyEventKind.WATCHDOG, t_event=t0 + 1, code="stall")
+    assisted = base.model_copy(update={"authority_transitions": chain, "safety_events": [watchdog]})
+    summary = rm.authority_summary([assisted, *records[1:]])
+    assert (summary.interventions, summary.interventions_accepted) == (2, 1)
+    assert np.isclose(summary.intervention_latency_s.max, accept - request)
+    others = sum(e.kind == SafetyEventKind.WATCHDOG for r in records[1:] for e in r.safety_events)
+    assert summary.safety_counts["watchdog"] == others + 1
+    assert np.isclose(summary.duration_s["HUMAN_RECOVERY"], t0 + 3 - accept)
+    outcome = rm.outcome_summary([assisted, *records[1:]])
+    assert outcome.assisted_success == int(base.evaluation.success)
+    assert outcome.unassisted_success == sum(r.evaluation.success for r in records[1:])
+
+
+def test_an_unrecorded_authority_stream_is_unknown_not_zero(tiny_project):
+    manifest = _manifest(tiny_project)
+    _, records = _records(tiny_project, manifest)
+    imported = records[0].model_copy(update={"unknown_fields": ["authority_transitions", "safety_events", "reset"],
+                                             "evaluation": None})
+    summary = rm.authority_summary([imported, *records[1:]])
+    assert summary.unknown_episodes == {"authority_transitions": [imported.episode_uuid],
+                                        "safety_events": [imported.episode_uuid]}
+    assert summary.episodes_in_state["HUMAN_DEMO"] == len(records) - 1
+    outcome = rm.outcome_summary([imported])
+    assert outcome.unevaluated == [imported.episode_uuid] and outcome.task_success_rate is None
+    assert rm.reset_summary([imported], ["centre"]).duration_s.p50 is None
+
+
+def test_train_stats_pointer_hashes_the_file_only_when_it_exists(tiny_project, tmp_path):
+    split = read_model(next((tiny_project / "data/splits").glob("*.json")), SplitManifest)
+    absent = rm.split_summaries({split.name: split}, tmp_path, "dataset")[split.name]
+    assert absent.train_stats_sha256 is None
+    stats = tmp_path / absent.train_stats_file
+    stats.parent.mkdir(parents=True)
+    stats.write_text('{"observation.state": {"mean": [0.0]}}')
+    present = rm.split_summaries({split.name: split}, tmp_path, "dataset")[split.name]
+    assert present.train_stats_sha256 == hashlib.sha256(stats.read_bytes()).hexdigest()
+
+
+def test_saturation_counts_samples_at_their_bounds():
+    lo, hi = np.array([-1.0, -2.0]), np.array([1.0, 2.0])
+    values = np.array([[0.0, 0.0], [-0.99, 0.0], [0.0, 1.995], [0.5, 0.5]])
+    assert rm.saturation(values, lo, hi, 0.02) == (1, 1, 4)
+    assert rm.saturation(values[[0, 3]], lo, hi, 0.02) == (0, 0, 2)
