@@ -68,6 +68,7 @@ LOCK_FILE = Path("requirements.lock")
 OUT = Path("data/release")
 LINEAGE = Path("data/release_lineage.json")
 SUMMARY = Path("summaries/convert.json")
+CODE_ROOT = Path(__file__).resolve().parents[1]
 
 # Params sections that shaped the release (train/evaluate/report do not).
 UPSTREAM_PARAMS = ("robot", "task", "capture", "ingest", "calibrate", "align", "qa", "split", "convert")
@@ -251,7 +252,7 @@ def release_manifest(params: ConvertParams, store: RawStore, index: AlignedIndex
         calibration=rm.calibration_manifest(read_model(REGISTRY, CalibrationRegistry), sha256_file(REGISTRY), table,
                                             [e.calibration_epochs for e in episodes]),
         code=CodeProvenance(
-            commit_location=f"{LINEAGE} (code_commit, code_dirty)", source_sha256=rm.source_sha256(Path.cwd()),
+            commit_location=f"{LINEAGE} (code_commit, code_dirty)", source_sha256=rm.source_sha256(CODE_ROOT),
             lock_file_sha256=sha256_file(LOCK_FILE) if LOCK_FILE.exists() else None,
             lock_file_unknown_reason=None if LOCK_FILE.exists() else f"{LOCK_FILE} not found",
             lerobot_version=importlib.metadata.version("lerobot"), recorders=rm.recorder_entries(records)),
