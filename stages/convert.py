@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
+from demogate import release_manifest as rm
 from demogate.errors import InputError
 from demogate.io import column_array, read_model, read_table, sha256_file, sha256_json, write_json, write_model
-from demogate import release_manifest as rm
 from demogate.lerobot_io import (
     ACTION_KEY,
     EPISODE_UUID_INDEX_KEY,
@@ -44,9 +44,9 @@ from demogate.stage import (
 from demogate.verdicts import combined_verdicts
 from demogate.video import decode_video
 from schemas.aligned import MASK_KINDS, AlignedIndex
+from schemas.calibration import CalibrationRegistry
 from schemas.common import AUTHORITY_CODES, StrictModel
 from schemas.config import RobotConfig, TaskCard
-from schemas.calibration import CalibrationRegistry
 from schemas.gates import GateReport
 from schemas.release import (
     CALIBRATION_EPOCH_KEY,

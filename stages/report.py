@@ -91,7 +91,7 @@ def manifest_sections(manifest: ReleaseManifest) -> list[tuple]:
         features.append([key, f.unit, str(f.frame), str(f.shape), measured, limit])
     calibration = [["epoch", "category", "algorithm", "residual", "released episodes"]]
     calibration += [[e.epoch_id, e.category, f"{e.algorithm} ({e.algorithm_version})",
-                     "unknown" if e.residual is None or "rms_px" not in e.residual else f"{e.residual['rms_px']:.3f} px",
+                     f"{e.residual['rms_px']:.3f} px" if (e.residual or {}).get("rms_px") is not None else "unknown",
                      str(e.released_episodes)] for e in manifest.calibration.epochs]
     calibration += [[f"({category})", category, "none", reason, "0"]
                     for category, reason in manifest.calibration.not_calibrated.items()]

@@ -49,7 +49,8 @@ def test_release_loads_with_windows_and_action_is_the_sent_action(tiny_project):
     np.testing.assert_allclose(cols["action"], sent.astype(np.float32))
     np.testing.assert_allclose(cols["demogate.t_event"][:, 0], column_array(aligned, "t"))
     assert manifest.features["action"].source.startswith("action.sent")
-    assert manifest.code.lock_file_sha256 == hashlib.sha256((tiny_project / "requirements.lock").read_bytes()).hexdigest()
+    lock = (tiny_project / "requirements.lock").read_bytes()
+    assert manifest.code.lock_file_sha256 == hashlib.sha256(lock).hexdigest()
     assert manifest.params_hash
     assert {"wrist", "scene"} == {k.split(".")[-1] for k in ds.meta.video_keys}
 
@@ -143,7 +144,8 @@ def test_projection_authority_outcome_and_reset_are_recounted_from_raw_records(t
     bins = Counter(r.reset.initial_state_bin for r in records)
     assert {b: n for b, n in manifest.reset.initial_state_bin.items() if n} == dict(bins)
     assert set(manifest.reset.empty_initial_state_bins) == set(manifest.task_card["initial_state_bins"]) - set(bins)
-    assert manifest.code.recorders[0].recorder_sha256 == hashlib.sha256(records[0].recorder_version.encode()).hexdigest()
+    recorder = records[0].recorder_version
+    assert manifest.code.recorders[0].recorder_sha256 == hashlib.sha256(recorder.encode()).hexdigest()
 
 
 def test_splits_and_gate_reports_are_carried_with_their_hashes(tiny_project):
