@@ -349,7 +349,7 @@ class ProjectionAccumulator:
         if self.joint_limits is None:
             unknown.append(f"joint saturation: {self.joint_limit_source}")
         return ProjectionSummary(
-            sent_commands=total, projected=projected, projected_fraction=projected / total if total else 0.0,
+            sent_commands=total, projected=projected, projected_fraction=projected / total if total else None,
             by_rejection_code={c: CodeCount(count=n, fraction=n / total) for c, n in sorted(self.codes.items())},
             delta_rad_all=distribution(np.concatenate(self.delta) if self.delta else np.zeros(0)),
             delta_rad_projected=distribution(np.concatenate(self.projected_delta) if self.projected_delta

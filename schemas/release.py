@@ -166,7 +166,7 @@ class ProjectionSummary(StrictModel):
 
     sent_commands: int
     projected: int
-    projected_fraction: float
+    projected_fraction: float | None = Field(description="None: no sent command was recorded")
     by_rejection_code: dict[str, CodeCount]
     delta_rad_all: Distribution = Field(description="max |projection delta| over joints, every sent command")
     delta_rad_projected: Distribution = Field(description="the same over projected commands only")

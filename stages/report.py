@@ -97,7 +97,7 @@ def manifest_sections(manifest: ReleaseManifest) -> list[tuple]:
                     for category, reason in manifest.calibration.not_calibrated.items()]
     p = manifest.projection
     projection = [["measure", "value"], ["sent commands", str(p.sent_commands)],
-                  ["projected fraction", f"{p.projected_fraction:.4f}"]]
+                  ["projected fraction", _num(p.projected_fraction, ".4f")]]
     projection += [[f"rejection code {c}", f"{n.count} ({n.fraction:.4f})"] for c, n in p.by_rejection_code.items()]
     projection += [["|delta| p95 / max, projected (rad)",
                     f"{_num(p.delta_rad_projected.p95, '.4g')} / {_num(p.delta_rad_projected.max, '.4g')}"
