@@ -66,7 +66,8 @@ stages:
     metrics: [{summaries/split.json: {cache: false}}]
   convert:
     cmd: python -m stages.convert
-    deps: [stages/convert.py, demogate/lerobot_io.py, demogate/video.py, schemas, requirements.lock,
+    deps: [stages/convert.py, demogate/lerobot_io.py, demogate/video.py, demogate/release/store.py, schemas,
+           requirements.lock,
            data/raw_store, data/aligned, data/splits, reports/gates/gate_a.json, reports/gates/gate_b.json,
            reports/gates/gate_c.json, reports/gates/gate_d.json]
     params: [robot, task, convert]

@@ -369,6 +369,7 @@ convert:
   version: 1.0.0
   parent_version: null
   video_codec: libx264
+  release_store: releases
 train:
   split: split_in_domain
   steps: 600

@@ -8,6 +8,7 @@ bad input into one line naming the file and field and a non-zero exit, and
 from __future__ import annotations
 
 import contextlib
+import glob
 import os
 import shutil
 import sys
@@ -101,6 +102,21 @@ def atomic_outputs(*targets: str | Path) -> Iterator[list[Path]]:
         else:
             os.replace(tmp, target)
         _force_rmtree(tmp.parent)
+
+
+def remove_stale_staging(*targets: str | Path) -> list[Path]:
+    """Remove the temporary siblings (``.<name>.*``) a killed run of ``atomic_outputs`` left beside ``targets``.
+
+    A SIGKILL skips every cleanup; the next run calls this before staging its own outputs. The targets
+    themselves are never touched: each is either the previous complete output or absent.
+    """
+    removed = []
+    for target in map(Path, targets):
+        if target.parent.is_dir():
+            for stale in sorted(target.parent.glob(f".{glob.escape(target.name)}.*")):
+                _force_rmtree(stale)
+                removed.append(stale)
+    return removed
 
 
 def _force_rmtree(path: Path) -> None:

@@ -9,22 +9,25 @@ from the raw videos by the aligned frame index; nothing is zero-filled.
 from __future__ import annotations
 
 import importlib.metadata
-import subprocess
 from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
+from pydantic import Field, ValidationInfo, field_validator
 
 from demogate.errors import InputError
 from demogate.io import column_array, read_model, read_table, sha256_file, sha256_json, write_json, write_model
 from demogate.lerobot_io import AlignedEpisodeFrames, build_features, write_dataset
 from demogate.rawstore import RawStore
+from demogate.release.store import ReleaseStore, git_state
 from demogate.stage import (
+    PARAMS_FILE,
     atomic_outputs,
     load_params,
     progress,
     read_not_applicable,
     read_params,
+    remove_stale_staging,
     run_stage,
     write_not_applicable,
 )
@@ -34,6 +37,7 @@ from schemas.aligned import MASK_KINDS, AlignedIndex
 from schemas.common import AUTHORITY_CODES, StrictModel
 from schemas.config import RobotConfig, TaskCard
 from schemas.release import FeatureEntry, ReleaseEpisode, ReleaseLineage, ReleaseManifest
+from schemas.release_store import SemVer, semver_key
 from schemas.split import SplitManifest
 
 STORE = Path("data/raw_store")
@@ -53,9 +57,18 @@ MASKED_STREAMS = ("camera.scene", "joint_state", "gripper_state", "force", "acti
 
 class ConvertConfig(StrictModel):
     repo_id: str
-    version: str
-    parent_version: str | None
+    version: SemVer
+    parent_version: SemVer | None
     video_codec: str
+    release_store: str = Field("releases", description="directory of published versions (demogate.release.store)")
+
+    @field_validator("parent_version")
+    @classmethod
+    def _parent_precedes(cls, parent: str | None, info: ValidationInfo) -> str | None:
+        version = info.data.get("version")
+        if parent is not None and version is not None and semver_key(version) <= semver_key(parent):
+            raise ValueError(f"parent_version {parent} must precede version {version}")
+        return parent
 
 
 class ConvertParams(StrictModel):
@@ -217,18 +230,12 @@ def convert(params: ConvertParams, out_dir: Path) -> tuple[ReleaseManifest, int]
     return manifest, summary.n_frames
 
 
-def git_state() -> tuple[str, bool]:
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
-        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-                                    text=True, check=True).stdout.strip())
-        return commit, dirty
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown", True
-
-
 def main() -> None:
     params = load_params(ConvertParams)
+    releases = ReleaseStore(params.convert.release_store)
+    if params.convert.parent_version is not None:
+        releases.require_published(params.convert.parent_version, PARAMS_FILE, "convert.parent_version")
+    remove_stale_staging(OUT, LINEAGE, SUMMARY)  # what a killed run left: never a release, never reused
     with atomic_outputs(OUT, LINEAGE, SUMMARY) as (out, lineage, summary):
         upstream = read_not_applicable(SPLITS)
         if upstream is not None:
@@ -237,9 +244,11 @@ def main() -> None:
             write_json(summary, {"episodes": 0, "frames": 0, "version": "none"})
             return
         manifest, n_frames = convert(params, out)
+        manifest_sha256 = sha256_file(out / "manifest.json")
+        releases.refuse_republish(manifest.version, manifest_sha256, PARAMS_FILE, "convert.version")
         commit, dirty = git_state()
         write_model(lineage, ReleaseLineage(version=manifest.version, parent_version=manifest.parent_version,
-                                            manifest_sha256=sha256_file(out / "manifest.json"), code_commit=commit,
+                                            manifest_sha256=manifest_sha256, code_commit=commit,
                                             code_dirty=dirty, created_at=datetime.now(UTC).isoformat()))
         write_json(summary, {"episodes": len(manifest.episodes), "frames": n_frames, "version": manifest.version})
 

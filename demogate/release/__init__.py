@@ -1,0 +1,1 @@
+"""Immutable, versioned releases: the store, role sign-off, derived versions (``demogate-release``)."""

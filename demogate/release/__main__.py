@@ -1,0 +1,5 @@
+import sys
+
+from demogate.release.cli import main
+
+sys.exit(main())
