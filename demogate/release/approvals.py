@@ -152,10 +152,14 @@ class ApprovalStatus:
         if never:
             out.append(f"no approval for roles: {', '.join(never)}")
         if not self.missing:
-            if len(self.approvers) == 1:
-                out.append(f"one person ({next(iter(self.approvers))}) holds all four roles: the collector is not "
-                           "the sole approver")
-            elif self.approvers <= set(self.operators):
+            roles_held: dict[str, set[str]] = {}
+            for a in self.current_records():
+                roles_held.setdefault(a.approver, set()).add(a.role)
+            concentrated = sorted(who for who, roles in roles_held.items() if roles == set(ROLES))
+            if concentrated:
+                out.append(f"one person ({', '.join(concentrated)}) holds all four roles: sign-off needs the "
+                           "responsibilities split (seed 000: the collector is not the sole approver)")
+            if self.approvers <= set(self.operators):
                 out.append(f"every approver ({', '.join(sorted(self.approvers))}) is an operator of episodes in "
                            "this release: at least one approver must not have collected it")
         if self.unassigned:

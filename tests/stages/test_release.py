@@ -132,6 +132,11 @@ def test_publish_needs_four_roles_from_more_than_the_collectors(project_copy):
     sole = artifacts(project)
     refused(release_cli(project, "--store", "releases_sole", "publish"), "one person (sam) holds all four roles")
     assert artifacts(project) == sole and not (project / "releases_sole/1.0.0").exists()
+    # Others signing beside them do not dilute one person holding every role.
+    approve(project, {"robot_owner": "rob"}, store="releases_sole")
+    sole = artifacts(project)
+    refused(release_cli(project, "--store", "releases_sole", "publish"), "one person (sam) holds all four roles")
+    assert artifacts(project) == sole and not (project / "releases_sole/1.0.0").exists()
 
     # Every approver collected episodes of this release.
     approve(project, dict(zip(ROLES, [operators[0], operators[1], operators[0], operators[1]])),
@@ -246,6 +251,14 @@ def test_derive_calibration_correction_leaves_the_parent_untouched(project_copy,
     assert artifacts(project) == before and not (project / "releases/.candidates/1.1.0").exists()
 
     good, block_id = closing_probe_correction(project)
+    hand_eye = good.model_copy(update={"replaces": good.replaces.replace("scene.extrinsics", "wrist.hand_eye"),
+                                       "epoch": good.epoch.model_copy(update={
+                                           "entity": "camera.wrist.hand_eye",
+                                           "epoch_id": good.epoch.epoch_id.replace("scene.extrinsics", "wrist.hand_eye")})})
+    elsewhere = good.model_copy(update={"replaces": "camera.scene.extrinsics@no_such_block"})
+    for name, wrong, field in (("hand_eye.json", hand_eye, "epoch.entity"), ("elsewhere.json", elsewhere, "replaces")):
+        (tmp_path / name).write_text(wrong.model_dump_json(indent=2))
+        refused(release_cli(project, *derive, "--correction", str(tmp_path / name)), name, field)
     correction_file = tmp_path / "correction.json"
     correction_file.write_text(good.model_dump_json(indent=2))
     for version, message in ((parent_version, f"version {parent_version} is already published"),
@@ -365,6 +378,10 @@ def test_sigkill_during_publish_and_convert_never_shows_a_partial_release(projec
                                (lambda s: " rename " in s, False)):
         rc, lines = run_until_killed(project, publish, trigger)
         assert not must_land or rc == -signal.SIGKILL, lines[-3:]
+        if must_land:  # its staging stays behind and is never listed as a release
+            assert list((project / "releases").glob(".publishing-*"))
+            listing = release_cli(project, "list")
+            assert listing.returncode == 0 and listing.stdout == ""
         published = {v: tree_state(project / "releases" / v) for v in ReleaseStore(project / "releases")
                      .published_versions()}
         assert_no_partial_release(project, candidate, published)
