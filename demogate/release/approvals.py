@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,74 +16,76 @@ from demogate.io import read_model, sha256_json
 from demogate.release.store import MANIFEST_FILE, Candidate, ReleaseStore, utc_now
 from schemas.release_store import ROLES, ApprovalRecord
 
-Selector = Callable[[dict], object]
 
+@dataclass(frozen=True)
+class Section:
+    """A part of the manifest one role answers for: a top-level field, optionally narrowed to some keys."""
 
-def _top(key: str) -> Selector:
-    return lambda m: m.get(key)
+    field: str
+    prefixes: tuple[str, ...] | None = None  # a mapping field: only the keys starting with these
+    episode_keys: tuple[str, ...] | None = None  # ``episodes``: only these keys of each episode
 
-
-def _keys(*keys: str) -> Selector:
-    return lambda m: {k: m.get(k) for k in keys}
-
-
-def _prefixed(section: str, prefixes: tuple[str, ...]) -> Selector:
-    return lambda m: {k: v for k, v in sorted(m.get(section, {}).items()) if k.startswith(prefixes)}
-
-
-def _episode_fields(*names: str) -> Selector:
-    return lambda m: [{"episode_uuid": e["episode_uuid"], **{n: e.get(n) for n in names}} for e in m["episodes"]]
+    def select(self, manifest: dict):
+        value = manifest[self.field]
+        if self.prefixes is not None:
+            return {k: v for k, v in sorted(value.items()) if k.startswith(self.prefixes)}
+        if self.episode_keys is not None:
+            return [{"episode_uuid": e["episode_uuid"], **{k: e.get(k) for k in self.episode_keys}} for e in value]
+        return value
 
 
 ROBOT_STREAMS = ("joint_state", "gripper_state", "force", "action.", "teleop.")
+CAMERA_STREAMS = ("camera.",)
 ACTION_FEATURES = ("action", "observation.state", "demogate.action_", "demogate.projection_delta", "demogate.wrench")
-CAMERA_FEATURES = ("observation.images.",)
+CAMERA_FEATURES = ("observation.images.", "demogate.calibration_epoch")
 WINDOW_FEATURES = ("demogate.mask_", "demogate.age", "demogate.uncertainty", "demogate.t_event",
                    "demogate.episode_uuid_index")
 AUTHORITY_FEATURES = ("demogate.authority",)
+PROVENANCE = ("schema_version", "version", "parent_version", "repo_id", "dataset_dir", "params_hash", "input_hashes",
+              "lock_file_sha256", "lerobot_version", "code")
 
-# Which manifest sections each role answers for. Every manifest field and every feature belongs to at
-# least one role (``unassigned`` lists any that do not, so a new manifest field cannot slip past sign-off).
-ROLE_SECTIONS: dict[str, dict[str, Selector]] = {
+# Which manifest sections each role answers for (seed 000 section 8). Names of both manifest layouts are
+# listed (``stream_health``/``streams``, ``safety_counts``/``authority``, ...): a section whose field the
+# manifest lacks is skipped, and ``unassigned`` lists any field or key no role signs for, so a new manifest
+# field cannot slip past sign-off.
+ROLE_SECTIONS: dict[str, dict[str, Section]] = {
     "robot_owner": {
-        "robot": _top("robot"),
-        "features.action_state": _prefixed("features", ACTION_FEATURES),
-        "projection": _top("projection"),
-        "safety_counts": _top("safety_counts"),
-        "recorder_versions": _top("recorder_versions"),
-        "stream_health.robot": _prefixed("stream_health", ROBOT_STREAMS),
+        "robot": Section("robot"),
+        "features.action_state": Section("features", ACTION_FEATURES),
+        "projection": Section("projection"),
+        "safety_counts": Section("safety_counts"),
+        "recorder_versions": Section("recorder_versions"),
+        "authority": Section("authority"),  # protective / E-stop counts live here in manifest /2
+        "stream_health.robot": Section("stream_health", ROBOT_STREAMS),
+        "streams.robot": Section("streams", ROBOT_STREAMS),
     },
     "perception_owner": {
-        "features.cameras": _prefixed("features", CAMERA_FEATURES),
-        "calibration_epochs": _top("calibration_epochs"),
-        "episodes.calibration_epochs": _episode_fields("calibration_epochs"),
-        "stream_health.cameras": _prefixed("stream_health", ("camera.",)),
+        "features.cameras": Section("features", CAMERA_FEATURES),
+        "calibration_epochs": Section("calibration_epochs"),
+        "calibration": Section("calibration"),
+        "episodes.calibration": Section("episodes", episode_keys=("calibration_epochs", "calibration_epoch_index")),
+        "stream_health.cameras": Section("stream_health", CAMERA_STREAMS),
+        "streams.cameras": Section("streams", CAMERA_STREAMS),
     },
     "ml_owner": {
-        "episodes": _episode_fields("lerobot_index", "operator_id", "object_instance", "scene_id", "block_id",
-                                    "verdict", "n_frames", "raw_hashes"),
-        "features.windows_masks": _prefixed("features", WINDOW_FEATURES),
-        "splits": _top("splits"),
-        "gate_verdicts": _top("gate_verdicts"),
-        "task_card": _top("task_card"),
-        "fps": _top("fps"),
-        "provenance": _keys("schema_version", "version", "parent_version", "repo_id", "dataset_dir", "params_hash",
-                            "input_hashes", "lock_file_sha256", "lerobot_version"),
+        "episodes": Section("episodes", episode_keys=("lerobot_index", "operator_id", "object_instance", "scene_id",
+                                                      "block_id", "verdict", "n_frames", "raw_hashes")),
+        "features.windows_masks": Section("features", WINDOW_FEATURES),
+        "splits": Section("splits"),
+        "gate_verdicts": Section("gate_verdicts"),
+        "gates": Section("gates"),
+        "outcome": Section("outcome"),
+        "reset": Section("reset"),
+        "task_card": Section("task_card"),
+        "fps": Section("fps"),
+        **{f"provenance.{f}": Section(f) for f in PROVENANCE},
     },
     "cell_safety_owner": {
-        "features.authority": _prefixed("features", AUTHORITY_FEATURES),
-        "safety_counts": _top("safety_counts"),
+        "features.authority": Section("features", AUTHORITY_FEATURES),
+        "safety_counts": Section("safety_counts"),
+        "authority": Section("authority"),
     },
 }
-SECTION_FIELDS = {  # the top-level manifest fields each section reads, for the coverage check
-    "robot": ["robot"], "projection": ["projection"], "safety_counts": ["safety_counts"],
-    "recorder_versions": ["recorder_versions"], "calibration_epochs": ["calibration_epochs"],
-    "episodes": ["episodes"], "splits": ["splits"], "gate_verdicts": ["gate_verdicts"], "task_card": ["task_card"],
-    "fps": ["fps"], "provenance": ["schema_version", "version", "parent_version", "repo_id", "dataset_dir",
-                                   "params_hash", "input_hashes", "lock_file_sha256", "lerobot_version"],
-}
-PREFIXED_SECTIONS = {"features": ACTION_FEATURES + CAMERA_FEATURES + WINDOW_FEATURES + AUTHORITY_FEATURES,
-                     "stream_health": ROBOT_STREAMS + ("camera.",)}
 
 
 def manifest_data(candidate: Candidate) -> dict:
@@ -92,16 +93,23 @@ def manifest_data(candidate: Candidate) -> dict:
 
 
 def unassigned(manifest: dict) -> list[str]:
-    """Manifest fields, features and streams that no role signs for."""
-    covered = {f for fields in SECTION_FIELDS.values() for f in fields} | set(PREFIXED_SECTIONS)
-    missing = [k for k in manifest if k not in covered]
-    for section, prefixes in PREFIXED_SECTIONS.items():
-        missing += [f"{section}.{k}" for k in manifest.get(section, {}) if not k.startswith(prefixes)]
+    """Manifest fields, and keys of narrowed fields (features, streams), that no role signs for."""
+    sections = [sec for role in ROLE_SECTIONS.values() for sec in role.values()]
+    whole = {sec.field for sec in sections if sec.prefixes is None}
+    narrowed: dict[str, tuple[str, ...]] = {}
+    for sec in sections:
+        if sec.prefixes is not None:
+            narrowed[sec.field] = narrowed.get(sec.field, ()) + sec.prefixes
+    missing = [k for k in manifest if k not in whole and k not in narrowed]
+    for name, prefixes in narrowed.items():
+        if name not in whole:
+            missing += [f"{name}.{k}" for k in manifest.get(name, {}) if not k.startswith(prefixes)]
     return missing
 
 
 def section_hashes(manifest: dict, role: str) -> dict[str, str]:
-    return {name: sha256_json(select(manifest)) for name, select in ROLE_SECTIONS[role].items()}
+    return {name: sha256_json(sec.select(manifest)) for name, sec in ROLE_SECTIONS[role].items()
+            if sec.field in manifest}
 
 
 def record_approval(store: ReleaseStore, candidate: Candidate, role: str, approver: str, command: str,

@@ -137,6 +137,23 @@ def affected_episodes(parent: ReleaseManifest, block: CollectionBlock, correctio
     return affected
 
 
+def relinked_manifest(parent: ReleaseManifest, version: str, affected: list[str],
+                      epoch: CalibrationEpoch) -> ReleaseManifest:
+    """The parent's manifest as the derived version: its own version, the parent named, and the affected
+    episodes linked to the correcting epoch; every other field is the parent's."""
+    if "calibration_epochs" not in type(parent).model_fields:
+        # A manifest that carries the epochs elsewhere (e.g. a per-frame epoch table inside the dataset)
+        # must be relinked there too; refusing beats publishing a half-relinked version.
+        raise InputError(MANIFEST_FILE, f"manifest schema {parent.schema_version}: this derive knows only the "
+                                        "top-level calibration_epochs list", field="calibration_epochs")
+    affected_set = set(affected)
+    episodes = [e.model_copy(update={"calibration_epochs": {**e.calibration_epochs, epoch.entity: epoch.epoch_id}})
+                if e.episode_uuid in affected_set else e for e in parent.episodes]
+    return parent.model_copy(update={
+        "version": version, "parent_version": parent.version, "episodes": episodes,
+        "calibration_epochs": sorted({x for e in episodes for x in e.calibration_epochs.values()})})
+
+
 def derive_calibration_correction(release_store: ReleaseStore, raw_store: RawStore, registry_file: Path,
                                   parent_version: str, version: str, correction_file: Path,
                                   command: str) -> Path:
@@ -159,7 +176,8 @@ def derive_calibration_correction(release_store: ReleaseStore, raw_store: RawSto
     epoch = correction.epoch
     registry = read_model(registry_file, CalibrationRegistry)
     epochs = {e.epoch_id: e for e in registry.epochs}
-    if correction.replaces not in parent.calibration_epochs:
+    linked = {x for e in parent.episodes for x in e.calibration_epochs.values()}
+    if correction.replaces not in linked:
         raise InputError(correction_file, f"{correction.replaces} is not a calibration epoch of release "
                                           f"{parent_version}", field="replaces")
     if correction.replaces not in epochs:
@@ -168,7 +186,7 @@ def derive_calibration_correction(release_store: ReleaseStore, raw_store: RawSto
     if epoch.entity != replaced.entity:
         raise InputError(correction_file, f"entity {epoch.entity} cannot replace an epoch of {replaced.entity}",
                          field="epoch.entity")
-    if epoch.epoch_id in parent.calibration_epochs or epoch.epoch_id in epochs:
+    if epoch.epoch_id in linked or epoch.epoch_id in epochs:
         raise InputError(correction_file, f"epoch id {epoch.epoch_id} already names a registered epoch: a "
                                           "correction is a new epoch", field="epoch.epoch_id")
     if epoch.block_id != replaced.block_id:
@@ -208,12 +226,7 @@ def derive_calibration_correction(release_store: ReleaseStore, raw_store: RawSto
                                           f"{worst.after_rms_px:.3f} px, over its {worst.threshold_px} px limit "
                                           f"(replaced epoch: {worst.before_rms_px:.3f} px)", field="epoch.parameters")
 
-    affected_set = set(affected)
-    episodes = [e.model_copy(update={"calibration_epochs": {**e.calibration_epochs, epoch.entity: epoch.epoch_id}})
-                if e.episode_uuid in affected_set else e for e in parent.episodes]
-    manifest = parent.model_copy(update={
-        "version": version, "parent_version": parent_version, "episodes": episodes,
-        "calibration_epochs": sorted({x for e in episodes for x in e.calibration_epochs.values()})})
+    manifest = relinked_manifest(parent, version, affected, epoch)
 
     target = release_store.candidate_dir(version)
     remove_stale_staging(target)

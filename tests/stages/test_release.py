@@ -27,7 +27,7 @@ from demogate.release.derive import probe_views
 from demogate.release.store import ReleaseStore, load_candidate
 from schemas.calibration import CalibrationRegistry
 from schemas.release import ReleaseManifest
-from schemas.release_store import ROLES, CalibrationCorrection, DerivationRecord, semver_key
+from schemas.release_store import ROLES, ApprovalRecord, CalibrationCorrection, DerivationRecord, semver_key
 from tests.helpers import run, run_stage, snapshot, stage_env
 
 APPROVERS = {"robot_owner": "rob", "perception_owner": "pia", "ml_owner": "mel", "cell_safety_owner": "cass"}
@@ -161,12 +161,14 @@ def test_publish_needs_four_roles_from_more_than_the_collectors(project_copy):
     store = ReleaseStore(project / "releases")
     assert store.published_versions() == ["1.0.0"] and store.verify("1.0.0") == []
     record = store.record("1.0.0")
+    manifest_fields = set(json.loads((version_dir / "manifest.json").read_text()))
     assert record.manifest_sha256 == candidate.manifest_sha256 == sha256_file(version_dir / "manifest.json")
     assert {a.role for a in record.approvals} == set(ROLES)
     for a in record.approvals:
         assert a.manifest_sha256 == candidate.manifest_sha256
         assert a.command.startswith("demogate-release approve --role " + a.role)
-        assert set(a.sections) == set(ROLE_SECTIONS[a.role]) and all(len(h) == 64 for h in a.sections.values())
+        assert set(a.sections) == {n for n, sec in ROLE_SECTIONS[a.role].items() if sec.field in manifest_fields}
+        assert a.sections and all(len(h) == 64 for h in a.sections.values())
         copied = json.loads((version_dir / "approvals" / f"{a.role}.{a.approver}.json").read_text())
         assert copied == json.loads(a.model_dump_json())
     # The dataset travelled whole and is read-only.
@@ -202,6 +204,12 @@ def test_changed_manifest_makes_approvals_stale_and_convert_refuses_to_rebuild_a
     assert f"stale: rob for {first[:12]}" in status
 
     approve(project, APPROVERS)
+    # Each record says what its role looked at: only the ML owner's provenance section saw the change.
+    records = [read_model(p, ApprovalRecord) for p in (project / "releases/.approvals/1.0.0").glob("*.json")]
+    old = {r.role: r.sections for r in records if r.manifest_sha256 == first}
+    new = {r.role: r.sections for r in records if r.manifest_sha256 == second.manifest_sha256}
+    changed = {(role, name) for role in ROLES for name in new[role] if new[role][name] != old[role][name]}
+    assert changed == {("ml_owner", "provenance.repo_id"), ("ml_owner", "provenance.params_hash")}, changed
     assert release_cli(project, "publish").returncode == 0
     # The published version fixes its manifest: convert may rebuild it identically, never differently.
     set_convert_params(project, repo_id="demogate/peg_insertion")
@@ -321,8 +329,10 @@ def test_derive_calibration_correction_leaves_the_parent_untouched(project_copy,
     ds = load_dataset(project / "releases/1.1.0/dataset", derived.repo_id)
     assert ds.num_episodes == len(derived.episodes)
     # Deriving onto the published version again is refused.
+    before = artifacts(project)
     refused(release_cli(project, *derive, "--correction", str(correction_file)), "--version",
             "version 1.1.0 is already published")
+    assert artifacts(project) == before
 
 
 def run_until_killed(project: Path, cmd: list[str], trigger) -> tuple[int, list[str]]:
