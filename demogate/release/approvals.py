@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,6 +35,7 @@ class Section:
         return value
 
 
+APPROVER_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.@-]*$")
 ROBOT_STREAMS = ("joint_state", "gripper_state", "force", "action.", "teleop.")
 CAMERA_STREAMS = ("camera.",)
 ACTION_FEATURES = ("action", "observation.state", "demogate.action_", "demogate.projection_delta", "demogate.wrench")
@@ -116,8 +118,9 @@ def record_approval(store: ReleaseStore, candidate: Candidate, role: str, approv
                     note: str | None = None) -> tuple[Path, ApprovalRecord]:
     if role not in ROLES:
         raise InputError("<command line>", f"unknown role {role!r} (roles: {', '.join(ROLES)})", field="--role")
-    if not approver.strip():
-        raise InputError("<command line>", "approver name is empty", field="--who")
+    if not APPROVER_ID.match(approver):
+        raise InputError("<command line>", f"approver id {approver!r} must match {APPROVER_ID.pattern} (it names "
+                                           "the approval's file)", field="--who")
     if store.is_published(candidate.version):
         raise InputError(store.version_dir(candidate.version), f"version {candidate.version} is already published; "
                          "approvals are for candidates", field="version")

@@ -125,6 +125,7 @@ def test_publish_needs_four_roles_from_more_than_the_collectors(project_copy):
 
     refused(release_cli(project, "publish"), "approvals", "no approval for roles: robot_owner, perception_owner, "
                                                           "ml_owner, cell_safety_owner")
+    refused(release_cli(project, "approve", "--role", "ml_owner", "--who", "../mel"), "--who")
     assert artifacts(project) == before
 
     # One person holding all four roles, in a store of its own.
