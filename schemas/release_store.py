@@ -8,7 +8,7 @@ version is published once; a change is a new version whose ``parent_version`` na
 from __future__ import annotations
 
 import re
-from typing import Annotated, Literal
+from typing import Annotated, Literal, get_args
 
 from pydantic import AfterValidator, Field
 
@@ -110,6 +110,10 @@ class CalibrationCorrection(StrictModel):
     epoch: CalibrationEpoch
 
 
+Transform = Literal["calibration_correction"]
+TRANSFORMS: tuple[str, ...] = get_args(Transform)
+
+
 class ProbeResidual(StrictModel):
     capture_id: str
     camera: str
@@ -137,7 +141,7 @@ class DerivationRecord(StrictModel):
     version: SemVer
     parent_version: SemVer
     parent_manifest_sha256: str
-    transform: Literal["calibration_correction"]
+    transform: Transform
     parameters: dict[str, str] = Field(description="transform inputs: the correction file and its sha256, the "
                                                    "replaced and new epoch ids, the reason")
     affected_episodes: list[str]

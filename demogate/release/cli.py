@@ -19,12 +19,10 @@ import sys
 from pathlib import Path
 
 from demogate.errors import InputError
-from demogate.rawstore import RawStore
 from demogate.release.approvals import approval_status, record_approval
-from demogate.release.derive import TRANSFORMS, derive_calibration_correction
 from demogate.release.store import CANDIDATES_DIR, DEFAULT_STORE, ReleaseStore, load_candidate
 from demogate.stage import PARAMS_FILE, _force_rmtree, progress, read_params
-from schemas.release_store import ROLES
+from schemas.release_store import ROLES, TRANSFORMS
 
 EXIT_OK, EXIT_REFUSED = 0, 2
 DEFAULT_CANDIDATE = Path("data/release")
@@ -143,6 +141,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "publish":
             return _publish(store, args, argv)
         if args.command == "derive":
+            # Imported here: the image and table stack it needs would slow every other command.
+            from demogate.rawstore import RawStore
+            from demogate.release.derive import derive_calibration_correction
+
             target = derive_calibration_correction(store, RawStore(args.raw_store), args.registry, args.parent,
                                                    args.version, args.correction, command_line(argv))
             print(f"derived candidate {args.version} at {target}: approve it with --candidate {target}")

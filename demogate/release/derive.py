@@ -48,7 +48,6 @@ from schemas.release_store import (
     semver_key,
 )
 
-TRANSFORMS = ("calibration_correction",)
 VALIDATION_METRIC = ("fixture reprojection RMS of the block's drift-probe captures (corners re-detected from the "
                      "raw store), replaced vs corrected epoch, capture px")
 

@@ -260,10 +260,9 @@ def test_derive_calibration_correction_leaves_the_parent_untouched(project_copy,
     assert artifacts(project) == before and not (project / "releases/.candidates/1.1.0").exists()
 
     good, block_id = closing_probe_correction(project)
-    hand_eye = good.model_copy(update={"replaces": good.replaces.replace("scene.extrinsics", "wrist.hand_eye"),
-                                       "epoch": good.epoch.model_copy(update={
-                                           "entity": "camera.wrist.hand_eye",
-                                           "epoch_id": good.epoch.epoch_id.replace("scene.extrinsics", "wrist.hand_eye")})})
+    to_wrist = lambda text: text.replace("scene.extrinsics", "wrist.hand_eye")  # noqa: E731
+    hand_eye = good.model_copy(update={"replaces": to_wrist(good.replaces), "epoch": good.epoch.model_copy(update={
+        "entity": "camera.wrist.hand_eye", "epoch_id": to_wrist(good.epoch.epoch_id)})})
     elsewhere = good.model_copy(update={"replaces": "camera.scene.extrinsics@no_such_block"})
     for name, wrong, field in (("hand_eye.json", hand_eye, "epoch.entity"), ("elsewhere.json", elsewhere, "replaces")):
         (tmp_path / name).write_text(wrong.model_dump_json(indent=2))
@@ -292,7 +291,8 @@ def test_derive_calibration_correction_leaves_the_parent_untouched(project_copy,
     assert record.parameters["correction_sha256"] == sha256_file(correction_file)
     for old_ep, new_ep in zip(parent.episodes, derived.episodes):
         moved = old_ep.episode_uuid in expected
-        assert new_ep.calibration_epochs[entity] == (good.epoch.epoch_id if moved else old_ep.calibration_epochs[entity])
+        expected_link = good.epoch.epoch_id if moved else old_ep.calibration_epochs[entity]
+        assert new_ep.calibration_epochs[entity] == expected_link
         assert {k: v for k, v in new_ep.calibration_epochs.items() if k != entity} == \
                {k: v for k, v in old_ep.calibration_epochs.items() if k != entity}
     assert good.epoch.epoch_id in derived.calibration_epochs
