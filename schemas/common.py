@@ -55,6 +55,12 @@ class SafetyEventKind(StrEnum):
     ESTOP = "estop"
 
 
+# Per-frame code of the safety event at a frame (the first master frame at or after the event): 0 none,
+# -1 unknown (the source records no safety events).
+SAFETY_EVENT_CODES = {kind: i + 1 for i, kind in enumerate(SafetyEventKind)}
+SAFETY_EVENT_NONE, SAFETY_EVENT_UNKNOWN = 0, -1
+
+
 class TaskFailure(StrEnum):
     GRASP_MISS = "grasp_miss"
     INSERTION_JAM = "insertion_jam"

@@ -57,6 +57,8 @@ class ReleaseEpisode(StrictModel):
     verdict: str
     n_frames: int
     raw_hashes: dict[str, str]
+    missing_cameras: list[str] = Field(default_factory=list, description="cameras without a recording: their rows "
+                                       "are placeholders marked missing in demogate.mask_camera_<name>")
 
 
 class CalibrationEpochTable(StrictModel):

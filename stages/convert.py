@@ -45,7 +45,7 @@ from demogate.verdicts import combined_verdicts
 from demogate.video import decode_video
 from schemas.aligned import MASK_KINDS, AlignedIndex
 from schemas.calibration import CalibrationRegistry
-from schemas.common import AUTHORITY_CODES, StrictModel
+from schemas.common import AUTHORITY_CODES, SAFETY_EVENT_CODES, SAFETY_EVENT_NONE, SAFETY_EVENT_UNKNOWN, StrictModel
 from schemas.config import RobotConfig, TaskCard
 from schemas.gates import GateReport
 from schemas.release import (
@@ -74,6 +74,11 @@ CODE_ROOT = Path(__file__).resolve().parents[1]
 UPSTREAM_PARAMS = ("robot", "task", "capture", "ingest", "calibrate", "align", "qa", "split", "convert")
 # The safety projection clamps joint targets this far inside the model's ranges: such a command is saturated.
 JOINT_SATURATION_TOLERANCE_RAD = SafetyLimits().joint_margin_rad + 1e-6
+# Pixel value of the placeholder rows of a camera an episode lacks (mid-grey: not a black frame a policy could
+# take for a dark scene); the rows are marked by demogate.mask_camera_<name>.missing and listed in the manifest.
+MISSING_CAMERA_FILL = 127
+# demogate.age / demogate.uncertainty where align has no value (NaN there): LeRobot rows and stats need finite values.
+NO_VALUE = -1.0
 MASKED_STREAMS = ("camera.scene", "joint_state", "gripper_state", "force", "action.sent", "action.mapped",
                   "teleop.raw")
 
@@ -95,6 +100,12 @@ def stream_key(stream: str) -> str:
     return stream.replace(".", "_")
 
 
+def no_value_as_sentinel(values: np.ndarray) -> np.ndarray:
+    """Ages and uncertainties align leaves NaN (no sample: a missing stream; unknown: an imported clock) become
+    NO_VALUE, a negative time no real age or uncertainty can have; the stream's masks say which it is."""
+    return np.where(np.isfinite(values), values, NO_VALUE).astype(np.float32)
+
+
 def episode_frames(store: RawStore, aligned_dir: Path, uuid: str, file: str, task: str,
                    calibration_epoch: int) -> AlignedEpisodeFrames:
     """``calibration_epoch``: the episode's row in the release's calibration epoch table."""
@@ -105,7 +116,19 @@ def episode_frames(store: RawStore, aligned_dir: Path, uuid: str, file: str, tas
     state = np.hstack([col("joint_state.position"), col("gripper_state.width").reshape(n, 1)])
     action = np.hstack([col("action.sent.joint_target"), col("action.sent.gripper_target").reshape(n, 1)])
     images = {}
+    stored = set(store.entry(uuid).files)
     for camera in record.cameras:
+        if camera.video_file not in stored:
+            # A camera the episode lacks (a conditional episode, admitted only by questions that do not read it).
+            # LeRobot v3 needs a frame of every camera in every row, so the rows get a flat placeholder that is
+            # neither black nor another camera's picture, and the mask says missing on every row (align wrote it).
+            missing = col(f"camera.{camera.name}.mask.missing")
+            if not missing.all():
+                raise InputError(aligned_dir / "episodes" / file, f"camera {camera.name} has no video in the raw "
+                                 "store but the aligned rows are not all marked missing",
+                                 field=f"camera.{camera.name}.mask.missing")
+            images[camera.name] = np.full((n, camera.height, camera.width, 3), MISSING_CAMERA_FILL, np.uint8)
+            continue
         frames = decode_video(store.path(uuid, camera.video_file))
         index = col(f"camera.{camera.name}.frame_index")
         # A pad frame index (-1) only occurs within half a period of the ends; the mask says so.
@@ -114,7 +137,14 @@ def episode_frames(store: RawStore, aligned_dir: Path, uuid: str, file: str, tas
     t_host = col("t_host")
     for tr in record.authority_transitions[1:]:
         authority[t_host >= tr.t_event] = AUTHORITY_CODES[tr.to_state]
+    safety = np.full((n, 1), SAFETY_EVENT_NONE if record.safety_events is not None else SAFETY_EVENT_UNKNOWN,
+                     np.int64)
+    for event in record.safety_events or []:
+        row = int(np.searchsorted(t_host, event.t_event, side="left"))
+        if row < n:
+            safety[row] = SAFETY_EVENT_CODES[event.kind]
     extras = {
+        "demogate.safety_event": safety,
         "demogate.action_mapped": np.hstack([col("action.mapped.joint_target"),
                                              col("action.mapped.gripper_target").reshape(n, 1)]).astype(np.float32),
         "demogate.action_raw": col("teleop.raw.axes").astype(np.float32),
@@ -122,8 +152,8 @@ def episode_frames(store: RawStore, aligned_dir: Path, uuid: str, file: str, tas
         "demogate.wrench": col("force.wrench").astype(np.float32),
         "demogate.authority": authority,
         CALIBRATION_EPOCH_KEY: np.full((n, 1), calibration_epoch, np.int64),
-        "demogate.age": np.stack([col(f"{s}.age") for s in MASKED_STREAMS], axis=1).astype(np.float32),
-        "demogate.uncertainty": np.stack([col(f"{s}.u") for s in MASKED_STREAMS], axis=1).astype(np.float32),
+        "demogate.age": no_value_as_sentinel(np.stack([col(f"{s}.age") for s in MASKED_STREAMS], axis=1)),
+        "demogate.uncertainty": no_value_as_sentinel(np.stack([col(f"{s}.u") for s in MASKED_STREAMS], axis=1)),
     }
     for stream in MASKED_STREAMS:
         extras[f"demogate.mask_{stream_key(stream)}"] = np.stack(
@@ -143,6 +173,7 @@ def feature_dictionary(joint_names: list[str], cameras: dict[str, tuple[int, int
         "demogate.projection_delta": ("float32", (n,), list(joint_names)),
         "demogate.wrench": ("float32", (6,), ["fx", "fy", "fz", "tx", "ty", "tz"]),
         "demogate.authority": ("int64", (1,), None),
+        "demogate.safety_event": ("int64", (1,), None),
         CALIBRATION_EPOCH_KEY: ("int64", (1,), None),
         "demogate.age": ("float32", (len(MASKED_STREAMS),), stream_names),
         "demogate.uncertainty": ("float32", (len(MASKED_STREAMS),), stream_names),
@@ -158,10 +189,13 @@ def feature_dictionary(joint_names: list[str], cameras: dict[str, tuple[int, int
         "demogate.projection_delta": ("rad", "joint", "action.sent.projection_delta"),
         "demogate.wrench": ("N|N*m", "tcp", "force.wrench"),
         "demogate.authority": ("code", None, "episode.authority_transitions"),
+        "demogate.safety_event": ("code", None, "episode.safety_events at the first frame at or after each event "
+                                                "(schemas.common.SAFETY_EVENT_CODES; 0 none, -1 unknown)"),
         CALIBRATION_EPOCH_KEY: ("index", None, f"calibrate: episode -> epoch links; rows of "
                                                f"{CALIBRATION_EPOCH_TABLE_FILE}"),
-        "demogate.age": ("s", None, "align: t - t_event per stream"),
-        "demogate.uncertainty": ("s", None, "align: u_clock + u_exposure + u_transport per stream"),
+        "demogate.age": ("s", None, "align: t - t_event per stream; -1 where the stream has no sample"),
+        "demogate.uncertainty": ("s", None, "align: u_clock + u_exposure + u_transport per stream; -1 where no "
+                                            "sample or unknown"),
         "demogate.t_event": ("s", "host", "align: master frame event time"),
         "demogate.episode_uuid_index": ("index", None, "rows of meta/demogate_episodes.json"),
     }
@@ -234,7 +268,8 @@ def release_manifest(params: ConvertParams, store: RawStore, index: AlignedIndex
         episode_uuid=uuid, lerobot_index=i, operator_id=r.operator_id, object_instance=r.object_instance,
         scene_id=r.scene_id, block_id=r.block_id, calibration_epochs=by_uuid[uuid].calibration_epochs,
         calibration_epoch_index=epoch_of[uuid], verdict=verdicts[uuid][0].value,
-        n_frames=summary.frames_per_episode[i], raw_hashes=by_uuid[uuid].raw_hashes)
+        n_frames=summary.frames_per_episode[i], raw_hashes=by_uuid[uuid].raw_hashes,
+        missing_cameras=[c.name for c in r.cameras if c.video_file not in store.entry(uuid).files])
         for i, (uuid, r) in enumerate(zip(released, records))]
     projection = rm.ProjectionAccumulator(joint_limits, joint_source, JOINT_SATURATION_TOLERANCE_RAD)
     for record in records:

@@ -13,7 +13,7 @@ from demogate.rawstore import RawStore
 from demogate.sim.kinematics import ForwardKinematics
 from schemas.aligned import AlignedIndex
 from schemas.calibration import CalibrationRegistry
-from schemas.common import AuthorityState, SafetyEventKind
+from schemas.common import SAFETY_EVENT_CODES, AuthorityState, SafetyEventKind
 from schemas.gates import GateReport
 from schemas.raw import AuthorityTransition, SafetyEvent
 from schemas.release import CALIBRATION_EPOCH_KEY, CALIBRATION_EPOCH_TABLE_FILE, CalibrationEpochTable, ReleaseManifest
@@ -212,6 +212,16 @@ def test_a_protective_stop_and_projected_commands_show_in_the_manifest(project_c
         else 0)
     assert gained == len(projected)
     assert after.projection.projected == before.projection.projected + len(projected)
+    # The stop also travels per frame, on the first frame at or after it, and nowhere else.
+    ds = load_dataset(project_copy / "data/release" / after.dataset_dir, after.repo_id)
+    index = next(e.lerobot_index for e in after.episodes if e.episode_uuid == entry["episode_uuid"])
+    columns = read_columns(ds, ["demogate.safety_event", "demogate.t_event"], episode_index=index)
+    codes, t = columns["demogate.safety_event"].reshape(-1), columns["demogate.t_event"].reshape(-1)
+    (row,) = np.flatnonzero(codes == SAFETY_EVENT_CODES[SafetyEventKind.PROTECTIVE_STOP])
+    t_stop_episode = t_stop - record["t_start"]
+    assert t[row] >= t_stop_episode - 1e-9 and (row == 0 or t[row - 1] < t_stop_episode)
+    assert set(np.unique(codes)) <= {0, SAFETY_EVENT_CODES[SafetyEventKind.PROTECTIVE_STOP]} | {
+        SAFETY_EVENT_CODES[SafetyEventKind(e["kind"])] for e in record["safety_events"]}
 
 
 def test_interventions_count_latency_and_assisted_success_from_the_transitions(tiny_project):
@@ -276,3 +286,52 @@ def test_saturation_counts_samples_at_their_bounds():
     values = np.array([[0.0, 0.0], [-0.99, 0.0], [0.0, 1.995], [0.5, 0.5]])
     assert rm.saturation(values, lo, hi, 0.02) == (1, 1, 4)
     assert rm.saturation(values[[0, 3]], lo, hi, 0.02) == (0, 0, 2)
+
+
+def test_a_camera_an_episode_lacks_is_marked_missing_never_filled_from_another_camera(project_copy):
+    """A conditional episode without its scene camera, admitted by a question that does not read that camera."""
+    import yaml
+
+    store_manifest = project_copy / "data/raw_store/manifest.json"
+    store_manifest.chmod(0o644)
+    raw = json.loads(store_manifest.read_text())
+    victim = raw["episodes"][0]
+    uuid = victim["episode_uuid"]
+    record = RawStore(project_copy / "data/raw_store").record(uuid)
+    (scene,) = [c for c in record.cameras if c.name == "scene"]
+    for name in (scene.video_file, record.stream("camera.scene").file):
+        del victim["files"][name]  # recorded without the scene camera, as ingest stores such an episode
+    victim["missing_streams"] = ["camera.scene"]
+    victim["verdict"] = "conditional"
+    victim["findings"] = [{"code": "missing_modality", "stream": "camera.scene", "field": None,
+                           "file": scene.video_file, "rows": 0, "first_row": None, "verdict": "conditional",
+                           "message": "camera scene: absent"}]
+    victim["reasons"] = [{"code": "missing_modality", "detail": "camera.scene: absent", "modality": "camera.scene"}]
+    store_manifest.write_text(json.dumps(raw))
+    params_file = project_copy / "params.yaml"
+    params = yaml.safe_load(params_file.read_text())
+    params["split"]["splits"]["split_in_domain"]["reads"] = ["camera.wrist", "joint_state", "action.sent"]
+    params_file.write_text(yaml.safe_dump(params))
+    for stage in ("align", "split", "convert"):
+        run_stage(project_copy, stage)
+
+    manifest = _manifest(project_copy)
+    episodes = {e.episode_uuid: e for e in manifest.episodes}
+    assert episodes[uuid].missing_cameras == ["scene"]
+    assert all(not e.missing_cameras for u, e in episodes.items() if u != uuid)
+    other = read_model(project_copy / "data/splits/split_new_object.json", SplitManifest)
+    assert uuid not in other.train + other.test  # a question reading the scene camera never sees it
+    ds = load_dataset(project_copy / "data/release" / manifest.dataset_dir, manifest.repo_id)
+    index = episodes[uuid].lerobot_index
+    masks = read_columns(ds, ["demogate.mask_camera_scene"], episode_index=index)["demogate.mask_camera_scene"]
+    assert masks[:, 1].all()  # column 1 of MASK_KINDS is "missing", on every row
+    ages = read_columns(ds, ["demogate.age"], episode_index=index)["demogate.age"]
+    assert (ages[:, 0] == -1.0).all() and (ages[:, 1:] >= 0).all()  # no sample: a negative age, never 0 or NaN
+    start = int(ds.meta.episodes["dataset_from_index"][index])
+    scene_frame = ds[start + 3]["observation.images.scene"].numpy()
+    wrist_frame = ds[start + 3]["observation.images.wrist"].numpy()
+    assert abs(float(scene_frame.mean()) * 255 - 127) < 3 and scene_frame.std() * 255 < 3  # the flat placeholder
+    assert wrist_frame.std() * 255 > 5 and not np.allclose(scene_frame, wrist_frame, atol=0.05)
+    neighbour = next(e for e in manifest.episodes if e.episode_uuid != uuid)
+    real = ds[int(ds.meta.episodes["dataset_from_index"][neighbour.lerobot_index]) + 3]["observation.images.scene"]
+    assert real.numpy().std() * 255 > 5  # other episodes keep their real scene frames
