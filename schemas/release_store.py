@@ -14,12 +14,17 @@ from pydantic import AfterValidator, Field
 
 from schemas.calibration import CalibrationEpoch
 from schemas.common import StrictModel
+from schemas.gates import CheckResult
 
 APPROVAL_SCHEMA = "demogate.release_approval/1"
 PUBLISHED_SCHEMA = "demogate.published_release/1"
 INDEX_SCHEMA = "demogate.release_index/1"
 CORRECTION_SCHEMA = "demogate.calibration_correction/1"
-DERIVATION_SCHEMA = "demogate.release_derivation/1"
+DERIVATION_SCHEMA = "demogate.release_derivation/2"
+# Gate E's report, relative to the project (convert's candidate) or to a derived candidate and a published
+# version; its table ``release`` names the manifest (version, sha256) the gate checked.
+GATE_E_REPORT = "reports/gates/gate_e.json"
+GATE_E_RELEASE_TABLE = "release"
 
 # semver.org 2.0.0: MAJOR.MINOR.PATCH without leading zeros, optional dot-separated pre-release.
 SEMVER_RE = re.compile(
@@ -134,10 +139,21 @@ class CorrectionValidation(StrictModel):
     passed: bool = Field(description="every probe reprojects within its threshold under the corrected epoch")
 
 
+class GateEvidence(StrictModel):
+    """Gate E's core function run by derive on the derived candidate (the gate E stage checks only
+    ``data/release``): the same round trip and trace to raw, bound to the derived manifest."""
+
+    report_file: str = Field(description="the report inside the candidate (GATE_E_REPORT)")
+    report_sha256: str
+    manifest_sha256: str = Field(description="the manifest the gate checked: the candidate's own")
+    passed: bool
+    checks: dict[str, bool]
+
+
 class DerivationRecord(StrictModel):
     """How a derived version was made from its published parent (``derivation.json``)."""
 
-    schema_version: Literal["demogate.release_derivation/1"] = DERIVATION_SCHEMA
+    schema_version: Literal["demogate.release_derivation/2"] = DERIVATION_SCHEMA
     version: SemVer
     parent_version: SemVer
     parent_manifest_sha256: str
@@ -146,6 +162,13 @@ class DerivationRecord(StrictModel):
                                                    "replaced and new epoch ids, the reason")
     affected_episodes: list[str]
     validation: CorrectionValidation
+    moved_episodes: dict[str, int] = Field(description="episodes whose per-frame calibration epoch value changed "
+                                                       "(their table row was shared with unaffected episodes) -> "
+                                                       "new row")
+    dataset_checks: list[CheckResult] = Field(description="the derived dataset re-read with the stock loader: "
+                                                          "per-frame epoch values, epoch table and stats agree with "
+                                                          "the manifest")
+    gate_e: GateEvidence
     files_from_parent: int = Field(description="dataset files hard-linked (or copied) unchanged from the parent")
     files_written: list[str] = Field(description="files this derivation wrote anew")
     created_at: str

@@ -25,6 +25,7 @@ from schemas.common import Verdict
 from schemas.gates import GateReport
 from schemas.imported import NotApplicable
 from schemas.release import ReleaseManifest
+from schemas.release_store import GATE_E_RELEASE_TABLE
 
 RELEASE = Path("data/release")
 ALIGNED = Path("data/aligned")
@@ -34,6 +35,7 @@ SUMMARY = Path("summaries/gate_e.json")
 
 
 def gate_e(release_dir: Path, aligned_dir: Path, store_root: Path):
+    manifest_sha256 = sha256_file(release_dir / "manifest.json")
     manifest = read_model(release_dir / "manifest.json", ReleaseManifest)
     findings = Findings(manifest.episode_uuids)
     index = {e.episode_uuid: e for e in read_model(aligned_dir / "index.json", AlignedIndex).episodes}
@@ -82,7 +84,9 @@ def gate_e(release_dir: Path, aligned_dir: Path, store_root: Path):
         if not check.passed:
             for uuid in manifest.episode_uuids:
                 findings.flag(uuid, Verdict.REJECT, f"release_{check.name}", check.detail)
-    return findings.report("E", "Release candidate: round trip and lineage", must_pass=True)
+    # Names the manifest it checked, so publish can refuse a report about another candidate.
+    return findings.report("E", "Release candidate: round trip and lineage", must_pass=True, tables={
+        GATE_E_RELEASE_TABLE: [{"version": manifest.version, "manifest_sha256": manifest_sha256}]})
 
 
 def main() -> None:

@@ -26,12 +26,25 @@ class Section:
     prefixes: tuple[str, ...] | None = None  # a mapping field: only the keys starting with these
     episode_keys: tuple[str, ...] | None = None  # ``episodes``: only these keys of each episode
 
+    def present(self, manifest: dict) -> bool:
+        """Whether the manifest holds anything of this section: a field or key not yet in the schema is
+        skipped rather than signed as empty."""
+        value = manifest.get(self.field)
+        if value is None:
+            return self.field in manifest
+        if self.prefixes is not None:
+            return any(k.startswith(self.prefixes) for k in value)
+        if self.episode_keys is not None:
+            return any(k in e for e in value for k in self.episode_keys)
+        return True
+
     def select(self, manifest: dict):
         value = manifest[self.field]
         if self.prefixes is not None:
             return {k: v for k, v in sorted(value.items()) if k.startswith(self.prefixes)}
         if self.episode_keys is not None:
-            return [{"episode_uuid": e["episode_uuid"], **{k: e.get(k) for k in self.episode_keys}} for e in value]
+            return [{"episode_uuid": e["episode_uuid"], **{k: e[k] for k in self.episode_keys if k in e}}
+                    for e in value]
         return value
 
 
@@ -43,30 +56,32 @@ CAMERA_FEATURES = ("observation.images.", "demogate.calibration_epoch")
 WINDOW_FEATURES = ("demogate.mask_", "demogate.age", "demogate.uncertainty", "demogate.t_event",
                    "demogate.episode_uuid_index")
 AUTHORITY_FEATURES = ("demogate.authority",)
+# Per-frame safety event code: the robot owner answers for what the controller did, the cell-safety owner for
+# what counts as an event.
+SAFETY_EVENT_FEATURES = ("demogate.safety_event",)
 PROVENANCE = ("schema_version", "version", "parent_version", "repo_id", "dataset_dir", "params_hash", "input_hashes",
-              "lock_file_sha256", "lerobot_version", "code")
+              "code")
+# Identifies an episode inside every ``episodes`` section; not a field anyone signs for on its own.
+EPISODE_KEY = "episode_uuid"
 
-# Which manifest sections each role answers for (seed 000 section 8). Names of both manifest layouts are
-# listed (``stream_health``/``streams``, ``safety_counts``/``authority``, ...): a section whose field the
-# manifest lacks is skipped, and ``unassigned`` lists any field or key no role signs for, so a new manifest
-# field cannot slip past sign-off.
+# Which manifest sections each role answers for (seed 000 section 8), for manifest /2. A section the
+# manifest does not hold yet (a field or key on its way into the schema) is skipped, and ``unassigned``
+# lists any field, narrowed key or episode key no role signs for, so a new manifest field cannot slip past
+# sign-off.
 ROLE_SECTIONS: dict[str, dict[str, Section]] = {
     "robot_owner": {
         "robot": Section("robot"),
         "features.action_state": Section("features", ACTION_FEATURES),
+        "features.safety_events": Section("features", SAFETY_EVENT_FEATURES),
         "projection": Section("projection"),
-        "safety_counts": Section("safety_counts"),
-        "recorder_versions": Section("recorder_versions"),
-        "authority": Section("authority"),  # protective / E-stop counts live here in manifest /2
-        "stream_health.robot": Section("stream_health", ROBOT_STREAMS),
+        "authority": Section("authority"),  # protective / E-stop counts live here
         "streams.robot": Section("streams", ROBOT_STREAMS),
     },
     "perception_owner": {
         "features.cameras": Section("features", CAMERA_FEATURES),
-        "calibration_epochs": Section("calibration_epochs"),
         "calibration": Section("calibration"),
         "episodes.calibration": Section("episodes", episode_keys=("calibration_epochs", "calibration_epoch_index")),
-        "stream_health.cameras": Section("stream_health", CAMERA_STREAMS),
+        "episodes.cameras": Section("episodes", episode_keys=("missing_cameras",)),
         "streams.cameras": Section("streams", CAMERA_STREAMS),
     },
     "ml_owner": {
@@ -74,7 +89,6 @@ ROLE_SECTIONS: dict[str, dict[str, Section]] = {
                                                       "block_id", "verdict", "n_frames", "raw_hashes")),
         "features.windows_masks": Section("features", WINDOW_FEATURES),
         "splits": Section("splits"),
-        "gate_verdicts": Section("gate_verdicts"),
         "gates": Section("gates"),
         "outcome": Section("outcome"),
         "reset": Section("reset"),
@@ -84,7 +98,7 @@ ROLE_SECTIONS: dict[str, dict[str, Section]] = {
     },
     "cell_safety_owner": {
         "features.authority": Section("features", AUTHORITY_FEATURES),
-        "safety_counts": Section("safety_counts"),
+        "features.safety_events": Section("features", SAFETY_EVENT_FEATURES),
         "authority": Section("authority"),
     },
 }
@@ -95,23 +109,30 @@ def manifest_data(candidate: Candidate) -> dict:
 
 
 def unassigned(manifest: dict) -> list[str]:
-    """Manifest fields, and keys of narrowed fields (features, streams), that no role signs for."""
+    """Manifest fields, keys of narrowed fields (features, streams) and episode keys that no role signs for."""
     sections = [sec for role in ROLE_SECTIONS.values() for sec in role.values()]
-    whole = {sec.field for sec in sections if sec.prefixes is None}
+    whole = {sec.field for sec in sections if sec.prefixes is None and sec.episode_keys is None}
     narrowed: dict[str, tuple[str, ...]] = {}
+    per_episode: dict[str, set[str]] = {}
     for sec in sections:
         if sec.prefixes is not None:
             narrowed[sec.field] = narrowed.get(sec.field, ()) + sec.prefixes
-    missing = [k for k in manifest if k not in whole and k not in narrowed]
+        if sec.episode_keys is not None:
+            per_episode.setdefault(sec.field, {EPISODE_KEY}).update(sec.episode_keys)
+    missing = [k for k in manifest if k not in whole and k not in narrowed and k not in per_episode]
     for name, prefixes in narrowed.items():
         if name not in whole:
             missing += [f"{name}.{k}" for k in manifest.get(name, {}) if not k.startswith(prefixes)]
+    for name, keys in per_episode.items():
+        if name not in whole:
+            found = {k for e in manifest.get(name, []) for k in e}
+            missing += [f"{name}[].{k}" for k in sorted(found - keys)]
     return missing
 
 
 def section_hashes(manifest: dict, role: str) -> dict[str, str]:
     return {name: sha256_json(sec.select(manifest)) for name, sec in ROLE_SECTIONS[role].items()
-            if sec.field in manifest}
+            if sec.present(manifest)}
 
 
 def record_approval(store: ReleaseStore, candidate: Candidate, role: str, approver: str, command: str,

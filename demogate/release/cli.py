@@ -20,7 +20,7 @@ from pathlib import Path
 
 from demogate.errors import InputError
 from demogate.release.approvals import approval_status, record_approval
-from demogate.release.store import CANDIDATES_DIR, DEFAULT_STORE, ReleaseStore, load_candidate
+from demogate.release.store import CANDIDATES_DIR, DEFAULT_STORE, ReleaseStore, load_candidate, require_gate_e
 from demogate.stage import PARAMS_FILE, _force_rmtree, progress, read_params
 from schemas.release_store import ROLES, TRANSFORMS
 
@@ -28,6 +28,7 @@ EXIT_OK, EXIT_REFUSED = 0, 2
 DEFAULT_CANDIDATE = Path("data/release")
 RAW_STORE = Path("data/raw_store")
 REGISTRY = Path("data/calibration/registry.json")
+ALIGNED = Path("data/aligned")
 
 
 def command_line(argv: list[str]) -> str:
@@ -66,20 +67,32 @@ def _parser() -> argparse.ArgumentParser:
                                                                        "(schemas.release_store.CalibrationCorrection)")
     derive.add_argument("--registry", type=Path, default=REGISTRY)
     derive.add_argument("--raw-store", type=Path, default=RAW_STORE)
+    derive.add_argument("--aligned", type=Path, default=ALIGNED, help="aligned episodes gate E compares the derived "
+                                                                      "candidate with")
     lst = sub.add_parser("list")
     lst.add_argument("--verify", action="store_true", help="re-hash every file of every version")
     return p
 
 
+def gate_e_problem(candidate) -> str | None:
+    try:
+        require_gate_e(candidate)
+    except InputError as exc:
+        return str(exc)
+    return None
+
+
 def _status(store: ReleaseStore, args) -> int:
     candidate = load_candidate(args.candidate)
     status = approval_status(store, candidate)
+    gate_problem = gate_e_problem(candidate)
+    blockers = status.blockers() + ([gate_problem] if gate_problem else [])
     if args.json:
         print(json.dumps({
             "version": status.version, "manifest_sha256": status.manifest_sha256, "missing": status.missing,
             "current": {r: [a.approver for a in v] for r, v in status.current.items()},
             "stale": {r: [a.manifest_sha256 for a in v] for r, v in status.stale.items()},
-            "blockers": status.blockers()}, indent=2))
+            "blockers": blockers}, indent=2))
         return EXIT_OK
     print(f"candidate {args.candidate}: version {status.version}, manifest {status.manifest_sha256}")
     for role in ROLES:
@@ -88,7 +101,7 @@ def _status(store: ReleaseStore, args) -> int:
         state = ", ".join(f"{a.approver} at {a.approved_at}" for a in current) or "missing"
         extra = f" (stale: {', '.join(f'{a.approver} for {a.manifest_sha256[:12]}' for a in stale)})" if stale else ""
         print(f"  {role:18s} {state}{extra}")
-    blockers = status.blockers()
+    print(f"  {'gate E':18s} {gate_problem or f'passed ({candidate.gate_e_report})'}")
     print("ready to publish" if not blockers else "not ready: " + "; ".join(blockers))
     return EXIT_OK
 
@@ -100,9 +113,11 @@ def _publish(store: ReleaseStore, args, argv: list[str]) -> int:
         raise InputError(store.version_dir(candidate.version), f"version {candidate.version} is already published; "
                          "a published version is never written again: bump convert.version", field="version")
     blockers = status.blockers()
+    gate_problem = gate_e_problem(candidate)
     if blockers:
         raise InputError(store.pending_dir(candidate.version), f"version {candidate.version} cannot be published: "
-                         + "; ".join(blockers), field="approvals")
+                         + "; ".join(blockers + ([gate_problem] if gate_problem else [])), field="approvals")
+    require_gate_e(candidate)
     target = store.publish(candidate, status.current_records(), command_line(argv),
                            progress=lambda i, n, what: progress("publish", i, n, what))
     _force_rmtree(store.pending_dir(candidate.version))
@@ -145,8 +160,8 @@ def main(argv: list[str] | None = None) -> int:
             from demogate.rawstore import RawStore
             from demogate.release.derive import derive_calibration_correction
 
-            target = derive_calibration_correction(store, RawStore(args.raw_store), args.registry, args.parent,
-                                                   args.version, args.correction, command_line(argv))
+            target = derive_calibration_correction(store, RawStore(args.raw_store), args.registry, args.aligned,
+                                                   args.parent, args.version, args.correction, command_line(argv))
             print(f"derived candidate {args.version} at {target}: approve it with --candidate {target}")
             return EXIT_OK
         return _list(store, args)

@@ -5,14 +5,21 @@ the manifest and the records are written anew, and the candidate then goes throu
 and publish path as any other.
 
 ``calibration_correction`` moves the affected episodes' link from a calibration epoch to its
-replacement and measures the change: the block's drift-probe captures are re-detected from the raw
+replacement (``epoch_relink``: manifest, epoch table, and the per-frame epoch values where a table row
+splits) and measures the change: the block's drift-probe captures are re-detected from the raw
 store and the fixture corners reprojected under the replaced and under the corrected epoch. Probes in
 the world frame (a still camera: its intrinsics or extrinsics) can be measured this way; a correction
 whose probes need forward kinematics (hand-eye) is refused rather than published unmeasured.
+
+The gate E stage checks only convert's ``data/release``. A derived candidate gets the same check from
+derive: gate E's core function runs on the written candidate (reload, window, batch, trace to raw) and
+its report, bound to the derived manifest's sha256, is the candidate's ``reports/gates/gate_e.json``;
+derive refuses a candidate it fails on, and publish reads that report as for any candidate.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import sys
@@ -26,6 +33,7 @@ from demogate import calibration as cal
 from demogate.errors import InputError
 from demogate.io import read_model, sha256_file, write_model
 from demogate.rawstore import RawStore
+from demogate.release import epoch_relink
 from demogate.release.store import (
     CORRECTION_FILE,
     DERIVATION_FILE,
@@ -38,15 +46,18 @@ from demogate.release.store import (
 from demogate.stage import atomic_outputs, remove_stale_staging
 from schemas.calibration import CalibrationEpoch, CalibrationRegistry
 from schemas.raw import CalibrationCapture, CollectionBlock
-from schemas.release import ReleaseLineage, ReleaseManifest
+from schemas.release import CALIBRATION_EPOCH_TABLE_FILE, CalibrationEpochTable, ReleaseLineage, ReleaseManifest
 from schemas.release_store import (
+    GATE_E_REPORT,
     CalibrationCorrection,
     CorrectionValidation,
     DerivationRecord,
+    GateEvidence,
     ProbeResidual,
     check_semver,
     semver_key,
 )
+from stages.gate_e import gate_e  # the gate's own core function, never a copy of it
 
 VALIDATION_METRIC = ("fixture reprojection RMS of the block's drift-probe captures (corners re-detected from the "
                      "raw store), replaced vs corrected epoch, capture px")
@@ -136,25 +147,8 @@ def affected_episodes(parent: ReleaseManifest, block: CollectionBlock, correctio
     return affected
 
 
-def relinked_manifest(parent: ReleaseManifest, version: str, affected: list[str],
-                      epoch: CalibrationEpoch) -> ReleaseManifest:
-    """The parent's manifest as the derived version: its own version, the parent named, and the affected
-    episodes linked to the correcting epoch; every other field is the parent's."""
-    if "calibration_epochs" not in type(parent).model_fields:
-        # A manifest that carries the epochs elsewhere (e.g. a per-frame epoch table inside the dataset)
-        # must be relinked there too; refusing beats publishing a half-relinked version.
-        raise InputError(MANIFEST_FILE, f"manifest schema {parent.schema_version}: this derive knows only the "
-                                        "top-level calibration_epochs list", field="calibration_epochs")
-    affected_set = set(affected)
-    episodes = [e.model_copy(update={"calibration_epochs": {**e.calibration_epochs, epoch.entity: epoch.epoch_id}})
-                if e.episode_uuid in affected_set else e for e in parent.episodes]
-    return parent.model_copy(update={
-        "version": version, "parent_version": parent.version, "episodes": episodes,
-        "calibration_epochs": sorted({x for e in episodes for x in e.calibration_epochs.values()})})
-
-
 def derive_calibration_correction(release_store: ReleaseStore, raw_store: RawStore, registry_file: Path,
-                                  parent_version: str, version: str, correction_file: Path,
+                                  aligned_dir: Path, parent_version: str, version: str, correction_file: Path,
                                   command: str) -> Path:
     """Build the derived candidate ``<store>/.candidates/<version>`` and return its directory."""
     for name, value in (("--parent", parent_version), ("--version", version)):
@@ -174,6 +168,10 @@ def derive_calibration_correction(release_store: ReleaseStore, raw_store: RawSto
     correction = read_model(correction_file, CalibrationCorrection)
     epoch = correction.epoch
     registry = read_model(registry_file, CalibrationRegistry)
+    if sha256_file(registry_file) != parent.calibration.registry_sha256:
+        # The replaced epoch's values and the epoch list must be the ones the parent was built from.
+        raise InputError(registry_file, f"registry differs from the one release {parent_version} was built from "
+                                        f"({parent.calibration.registry_sha256[:12]})", field="registry_sha256")
     epochs = {e.epoch_id: e for e in registry.epochs}
     linked = {x for e in parent.episodes for x in e.calibration_epochs.values()}
     if correction.replaces not in linked:
@@ -225,29 +223,66 @@ def derive_calibration_correction(release_store: ReleaseStore, raw_store: RawSto
                                           f"{worst.after_rms_px:.3f} px, over its {worst.threshold_px} px limit "
                                           f"(replaced epoch: {worst.before_rms_px:.3f} px)", field="epoch.parameters")
 
-    manifest = relinked_manifest(parent, version, affected, epoch)
+    relink = epoch_relink.relinked_manifest(parent, version, affected, epoch, correction.replaces, registry)
+    manifest = relink.manifest
+    moved = relink.moved_indices()
 
     target = release_store.candidate_dir(version)
     remove_stale_staging(target)
     with atomic_outputs(target) as (out,):
-        n_linked = 0
         source = parent_dir / parent.dataset_dir
+        dataset = out / manifest.dataset_dir
+        data_files = {str(p.relative_to(source)) for p in
+                      epoch_relink.files_holding(source, "data/*/*.parquet", set(moved))}
+        meta_files = {str(p.relative_to(source)) for p in
+                      epoch_relink.files_holding(source, f"{epoch_relink.EPISODES_META}/*/*.parquet", set(moved))}
+        written = {CALIBRATION_EPOCH_TABLE_FILE} | data_files | meta_files | (
+            {epoch_relink.STATS_FILE} if moved else set())
+        n_linked = 0
         for src in sorted(source.rglob("*")):
-            if src.is_file():
-                dst = out / parent.dataset_dir / src.relative_to(source)
+            rel = str(src.relative_to(source))
+            if src.is_file() and rel not in written:
+                dst = dataset / rel
                 dst.parent.mkdir(parents=True, exist_ok=True)
                 try:
                     os.link(src, dst)
                 except OSError:
                     shutil.copy2(src, dst)
                 n_linked += 1
+        write_model(dataset / CALIBRATION_EPOCH_TABLE_FILE,
+                    CalibrationEpochTable(entries=manifest.calibration.epoch_table))
+        lengths = {e.lerobot_index: e.n_frames for e in manifest.episodes}
+        feature = json.loads((source / "meta/info.json").read_text())["features"][epoch_relink.CALIBRATION_EPOCH_KEY]
+        for rel in sorted(data_files):
+            (dataset / rel).parent.mkdir(parents=True, exist_ok=True)
+            epoch_relink.rewrite_data_file(source / rel, dataset / rel, moved)
+        for rel in sorted(meta_files):
+            (dataset / rel).parent.mkdir(parents=True, exist_ok=True)
+            epoch_relink.rewrite_episodes_meta(source / rel, dataset / rel, moved, lengths, feature)
+        if moved:
+            epoch_relink.rewrite_stats(source / epoch_relink.STATS_FILE, dataset / epoch_relink.STATS_FILE, dataset,
+                                       len(manifest.episodes))
+        checks = epoch_relink.dataset_checks(dataset, manifest, source, sorted(data_files | meta_files))
+        for c in checks:
+            if not c.passed:
+                raise InputError(dataset, f"derived dataset fails {c.name}: {c.detail}", field=c.name)
         write_model(out / MANIFEST_FILE, manifest)
+        manifest_sha256 = sha256_file(out / MANIFEST_FILE)
+
+        report = gate_e(out, aligned_dir, raw_store.root)
+        write_model(out / GATE_E_REPORT, report)
+        print(f"[derive] gate E on the derived candidate: {'passed' if report.passed else 'FAILED'}", file=sys.stderr)
+        if not report.passed:
+            failed = [c.name for c in report.checks if not c.passed]
+            raise InputError(out / GATE_E_REPORT, f"gate E fails on the derived candidate (checks: "
+                                                  f"{', '.join(failed)})", field="passed")
         write_model(out / CORRECTION_FILE, correction)
         commit, dirty = git_state()
         now = utc_now()
         write_model(out / LINEAGE_FILE, ReleaseLineage(version=version, parent_version=parent_version,
-                                                       manifest_sha256=sha256_file(out / MANIFEST_FILE),
+                                                       manifest_sha256=manifest_sha256,
                                                        code_commit=commit, code_dirty=dirty, created_at=now))
+        prefix = f"{manifest.dataset_dir}/"
         write_model(out / DERIVATION_FILE, DerivationRecord(
             version=version, parent_version=parent_version,
             parent_manifest_sha256=release_store.record(parent_version).manifest_sha256,
@@ -255,7 +290,13 @@ def derive_calibration_correction(release_store: ReleaseStore, raw_store: RawSto
             parameters={"correction_file": str(correction_file), "correction_sha256": sha256_file(correction_file),
                         "replaces": correction.replaces, "epoch_id": epoch.epoch_id, "entity": epoch.entity,
                         "reason": correction.reason},
-            affected_episodes=affected, validation=validation, files_from_parent=n_linked,
-            files_written=[MANIFEST_FILE, LINEAGE_FILE, DERIVATION_FILE, CORRECTION_FILE], created_at=now,
-            command=command))
+            affected_episodes=affected, validation=validation, moved_episodes=relink.moved,
+            dataset_checks=checks,
+            gate_e=GateEvidence(report_file=GATE_E_REPORT, report_sha256=sha256_file(out / GATE_E_REPORT),
+                                manifest_sha256=manifest_sha256, passed=report.passed,
+                                checks={c.name: c.passed for c in report.checks}),
+            files_from_parent=n_linked,
+            files_written=[MANIFEST_FILE, LINEAGE_FILE, DERIVATION_FILE, CORRECTION_FILE, GATE_E_REPORT,
+                           *(prefix + rel for rel in sorted(written))],
+            created_at=now, command=command))
     return target

@@ -3,6 +3,7 @@
 Layout of ``<store>/`` (default ``releases/`` at the project root)::
 
     <version>/            a published version: dataset/, manifest.json, lineage.json, approvals/,
+                          reports/gates/gate_e.json (the gate E report it was published on),
                           [derivation.json, calibration_correction.json], release.json (file hashes)
     index.json            a view of the published versions, rebuilt after each publish
     .approvals/<version>/ approvals recorded against candidates, before publishing
@@ -30,8 +31,11 @@ from pathlib import Path
 from demogate.errors import InputError
 from demogate.io import read_model, sha256_file
 from demogate.stage import _force_rmtree
+from schemas.gates import GateReport
 from schemas.release import ReleaseLineage, ReleaseManifest
 from schemas.release_store import (
+    GATE_E_RELEASE_TABLE,
+    GATE_E_REPORT,
     SEMVER_RE,
     ApprovalRecord,
     DerivationRecord,
@@ -94,6 +98,39 @@ class Candidate:
     def derivation(self) -> DerivationRecord | None:
         path = self.extras.get(DERIVATION_FILE)
         return None if path is None else read_model(path, DerivationRecord)
+
+    @property
+    def gate_e_report(self) -> Path:
+        """A derived candidate carries the report derive wrote; convert's ``data/release`` is checked by the
+        gate E stage, whose report lies under the project beside ``data/``."""
+        if DERIVATION_FILE in self.extras:
+            return self.root / GATE_E_REPORT
+        return self.root.parent.parent / GATE_E_REPORT
+
+
+def require_gate_e(candidate: Candidate, report_file: Path | None = None) -> GateReport:
+    """The candidate's gate E report (or ``report_file``), passed and about this very manifest; refuses
+    otherwise."""
+    path = candidate.gate_e_report if report_file is None else report_file
+    if not path.is_file():
+        how = "derive writes it" if DERIVATION_FILE in candidate.extras else "run the gate_e stage"
+        raise InputError(path, f"no gate E report for candidate {candidate.version} ({how}): a release is published "
+                               "only after gate E passed on it", field="passed")
+    report = read_model(path, GateReport)
+    if report.gate != "E":
+        raise InputError(path, f"report of gate {report.gate}, not gate E", field="gate")
+    if not report.passed:
+        failed = [c.name for c in report.checks if not c.passed]
+        raise InputError(path, f"gate E did not pass on candidate {candidate.version} (failed checks: "
+                               f"{', '.join(failed) or 'none'}; not applicable: "
+                               f"{', '.join(n.item for n in report.not_applicable) or 'none'})", field="passed")
+    rows = report.tables.get(GATE_E_RELEASE_TABLE) or [{}]
+    checked = str(rows[0].get("manifest_sha256"))
+    if checked != candidate.manifest_sha256:
+        raise InputError(path, f"gate E checked manifest {checked[:12]}, the candidate is "
+                               f"{candidate.manifest_sha256[:12]}: rerun gate E on this candidate",
+                         field=f"tables.{GATE_E_RELEASE_TABLE}.manifest_sha256")
+    return report
 
 
 def load_candidate(root: str | Path) -> Candidate:
@@ -258,8 +295,10 @@ class ReleaseStore:
                 progress: Callable[[int, int, str], None] | None = None) -> Path:
         """Build ``<version>`` in a temporary sibling, make it read-only, and rename it into place.
 
-        The caller has checked the approvals; this refuses an existing version or an unpublished parent."""
+        The caller has checked the approvals; this refuses an existing version, an unpublished parent, or a
+        candidate gate E has not passed on."""
         version = candidate.version
+        require_gate_e(candidate)
         with self.lock():
             self.remove_staging()
             target = self.version_dir(version)
@@ -274,7 +313,8 @@ class ReleaseStore:
             link = candidate.root.resolve().is_relative_to(self.root.resolve())
             files = [(str(p.relative_to(candidate.root)), p) for p in sorted(candidate.dataset.rglob("*"))
                      if p.is_file()]
-            files += [(MANIFEST_FILE, candidate.root / MANIFEST_FILE), (LINEAGE_FILE, candidate.lineage)]
+            files += [(MANIFEST_FILE, candidate.root / MANIFEST_FILE), (LINEAGE_FILE, candidate.lineage),
+                      (GATE_E_REPORT, candidate.gate_e_report)]
             files += sorted(candidate.extras.items())
             for i, (rel, src) in enumerate(files):
                 if progress is not None:
@@ -282,6 +322,8 @@ class ReleaseStore:
                 _place(src, staging / rel, link)
             if sha256_file(staging / MANIFEST_FILE) != candidate.manifest_sha256:
                 raise InputError(candidate.root / MANIFEST_FILE, "manifest changed while publishing", field="sha256")
+            # The copy is what the version is published on: it must still be the report checked above.
+            require_gate_e(candidate, staging / GATE_E_REPORT)
             for a in approvals:
                 path = staging / APPROVALS_DIR / f"{a.role}.{a.approver}.json"
                 path.parent.mkdir(parents=True, exist_ok=True)

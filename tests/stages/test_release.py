@@ -22,12 +22,22 @@ from demogate import calibration as cal
 from demogate.io import read_model, sha256_file
 from demogate.lerobot_io import load_dataset
 from demogate.rawstore import RawStore
-from demogate.release.approvals import ROLE_SECTIONS, unassigned
+from demogate.lerobot_io import read_columns
+from demogate.release.approvals import ROLE_SECTIONS, section_hashes, unassigned
 from demogate.release.derive import probe_views
+from demogate.release.epoch_relink import dataset_checks
 from demogate.release.store import ReleaseStore, load_candidate
 from schemas.calibration import CalibrationRegistry
-from schemas.release import ReleaseManifest
-from schemas.release_store import ROLES, ApprovalRecord, CalibrationCorrection, DerivationRecord, semver_key
+from schemas.gates import GateReport
+from schemas.release import CALIBRATION_EPOCH_KEY, CalibrationEpochTable, ReleaseManifest
+from schemas.release_store import (
+    GATE_E_REPORT,
+    ROLES,
+    ApprovalRecord,
+    CalibrationCorrection,
+    DerivationRecord,
+    semver_key,
+)
 from tests.helpers import run, run_stage, snapshot, stage_env
 
 APPROVERS = {"robot_owner": "rob", "perception_owner": "pia", "ml_owner": "mel", "cell_safety_owner": "cass"}
@@ -110,10 +120,30 @@ def test_convert_refuses_bad_versions_and_an_unpublished_parent(project_copy):
 
 def test_every_manifest_field_is_signed_by_a_role(tiny_project):
     manifest = json.loads((tiny_project / "data/release/manifest.json").read_text())
+    assert manifest["schema_version"] == "demogate.release_manifest/2"
     assert unassigned(manifest) == []
     assert set(ROLE_SECTIONS) == set(ROLES)
-    # A field nobody signs for is reported, so a new manifest field cannot slip past sign-off.
+    # A field, a feature or an episode key nobody signs for is reported: nothing new slips past sign-off.
     assert unassigned({**manifest, "reset_statistics": {}}) == ["reset_statistics"]
+    assert unassigned({**manifest, "features": {**manifest["features"], "demogate.gaze": {}}}) == \
+        ["features.demogate.gaze"]
+    odd = {**manifest, "episodes": [{**e, "operator_mood": "calm"} for e in manifest["episodes"]]}
+    assert unassigned(odd) == ["episodes[].operator_mood"]
+
+    # The two fields on their way in: skipped while absent, signed by their owners once present.
+    assert all(sec.present(manifest) == (name not in ("features.safety_events", "episodes.cameras"))
+               for role in ROLE_SECTIONS.values() for name, sec in role.items())
+    landed = {**manifest, "features": {**manifest["features"], "demogate.safety_event": {"dtype": "int64"}},
+              "episodes": [{**e, "missing_cameras": ["wrist"] if i == 0 else []}
+                           for i, e in enumerate(manifest["episodes"])]}
+    assert unassigned(landed) == []
+    signs = {role: set(section_hashes(landed, role)) - set(section_hashes(manifest, role)) for role in ROLES}
+    assert signs == {"robot_owner": {"features.safety_events"}, "perception_owner": {"episodes.cameras"},
+                     "ml_owner": set(), "cell_safety_owner": {"features.safety_events"}}
+    # The sections already signed keep their hashes: the new fields do not leak into them.
+    for role in ROLES:
+        before, after = section_hashes(manifest, role), section_hashes(landed, role)
+        assert {k: after[k] for k in before} == before
 
 
 def test_publish_needs_four_roles_from_more_than_the_collectors(project_copy):
@@ -162,13 +192,13 @@ def test_publish_needs_four_roles_from_more_than_the_collectors(project_copy):
     store = ReleaseStore(project / "releases")
     assert store.published_versions() == ["1.0.0"] and store.verify("1.0.0") == []
     record = store.record("1.0.0")
-    manifest_fields = set(json.loads((version_dir / "manifest.json").read_text()))
+    manifest_data = json.loads((version_dir / "manifest.json").read_text())
     assert record.manifest_sha256 == candidate.manifest_sha256 == sha256_file(version_dir / "manifest.json")
     assert {a.role for a in record.approvals} == set(ROLES)
     for a in record.approvals:
         assert a.manifest_sha256 == candidate.manifest_sha256
         assert a.command.startswith("demogate-release approve --role " + a.role)
-        assert set(a.sections) == {n for n, sec in ROLE_SECTIONS[a.role].items() if sec.field in manifest_fields}
+        assert set(a.sections) == {n for n, sec in ROLE_SECTIONS[a.role].items() if sec.present(manifest_data)}
         assert a.sections and all(len(h) == 64 for h in a.sections.values())
         copied = json.loads((version_dir / "approvals" / f"{a.role}.{a.approver}.json").read_text())
         assert copied == json.loads(a.model_dump_json())
@@ -180,12 +210,43 @@ def test_publish_needs_four_roles_from_more_than_the_collectors(project_copy):
             assert sha256_file(copy) == sha256_file(f)
     assert all(not (p.stat().st_mode & 0o222) for p in [version_dir, *version_dir.rglob("*")])
     assert json.loads((project / "releases/index.json").read_text())["releases"][0]["version"] == "1.0.0"
+    # The gate E report it was published on travels with it.
+    assert sha256_file(version_dir / GATE_E_REPORT) == sha256_file(project / GATE_E_REPORT)
 
     # Publishing an existing version is refused and changes nothing.
     published = tree_state(version_dir)
     approve(project, APPROVERS, store="releases_again")  # pending approvals elsewhere do not matter
     refused(release_cli(project, "publish"), "version 1.0.0 is already published")
     assert tree_state(version_dir) == published
+
+
+def test_publish_needs_gate_e_passed_on_this_manifest(project_copy):
+    project = project_copy
+    approve(project, APPROVERS)
+    report_file = project / GATE_E_REPORT
+    good = report_file.read_text()
+    report = GateReport.model_validate_json(good)
+    candidate = load_candidate(project / "data/release")
+    assert report.passed and report.tables["release"] == [{"version": candidate.version,
+                                                            "manifest_sha256": candidate.manifest_sha256}]
+    failed = report.model_copy(update={"passed": False, "checks": [
+        report.checks[0].model_copy(update={"passed": False}), *report.checks[1:]]})
+    other = report.model_copy(update={"tables": {"release": [{"version": candidate.version,
+                                                              "manifest_sha256": "0" * 64}]}})
+    for text, field, message in ((None, "passed", "no gate E report"),
+                                 (failed.model_dump_json(), "passed", f"failed checks: {report.checks[0].name}"),
+                                 (other.model_dump_json(), "tables.release.manifest_sha256", "rerun gate E")):
+        if text is None:
+            report_file.unlink()
+        else:
+            report_file.write_text(text)
+        before = artifacts(project)
+        refused(release_cli(project, "publish"), "reports/gates/gate_e.json", field, message)
+        assert artifacts(project) == before and not (project / "releases/1.0.0").exists()
+        assert "not ready" in release_cli(project, "status").stdout
+    report_file.write_text(good)
+    assert "ready to publish" in release_cli(project, "status").stdout
+    assert release_cli(project, "publish").returncode == 0
 
 
 @pytest.mark.slow
@@ -205,6 +266,9 @@ def test_changed_manifest_makes_approvals_stale_and_convert_refuses_to_rebuild_a
     assert f"stale: rob for {first[:12]}" in status
 
     approve(project, APPROVERS)
+    # Gate E checked the first manifest: the rebuilt one is not published until gate E ran on it.
+    refused(release_cli(project, "publish"), "reports/gates/gate_e.json", "tables.release.manifest_sha256")
+    run_stage(project, "gate_e")
     # Each record says what its role looked at: only the ML owner's provenance section saw the change.
     records = [read_model(p, ApprovalRecord) for p in (project / "releases/.approvals/1.0.0").glob("*.json")]
     old = {r.role: r.sections for r in records if r.manifest_sha256 == first}
@@ -295,7 +359,25 @@ def test_derive_calibration_correction_leaves_the_parent_untouched(project_copy,
         assert new_ep.calibration_epochs[entity] == expected_link
         assert {k: v for k, v in new_ep.calibration_epochs.items() if k != entity} == \
                {k: v for k, v in old_ep.calibration_epochs.items() if k != entity}
-    assert good.epoch.epoch_id in derived.calibration_epochs
+    # Both episodes of the block share one epoch-table row: the row itself is relinked, no frame changes.
+    parent_rows = {e.episode_uuid: e.calibration_epoch_index for e in parent.episodes}
+    (row,) = {parent_rows[u] for u in expected}
+    assert {u for u, r in parent_rows.items() if r == row} == set(expected) and record.moved_episodes == {}
+    assert [e.calibration_epoch_index for e in derived.episodes] == list(parent_rows.values())
+    assert derived.calibration.epoch_table[row] == {**parent.calibration.epoch_table[row], entity: good.epoch.epoch_id}
+    assert len(derived.calibration.epoch_table) == len(parent.calibration.epoch_table)
+    listed = {e.epoch_id: e for e in derived.calibration.epochs}
+    assert good.replaces not in listed and listed[good.epoch.epoch_id].released_episodes == len(expected)
+    assert listed[good.epoch.epoch_id].category == "camera"
+    table_file = "dataset/meta/demogate_calibration_epochs.json"
+    assert read_model(candidate_dir / table_file, CalibrationEpochTable).entries == derived.calibration.epoch_table
+    assert not os.path.samefile(candidate_dir / table_file, parent_dir / table_file)
+    assert record.dataset_checks and all(c.passed for c in record.dataset_checks)
+    gate = GateReport.model_validate_json((candidate_dir / GATE_E_REPORT).read_text())
+    assert gate.passed and record.gate_e.passed and record.gate_e.report_sha256 == sha256_file(
+        candidate_dir / GATE_E_REPORT)
+    assert gate.tables["release"][0]["manifest_sha256"] == record.gate_e.manifest_sha256 == sha256_file(
+        candidate_dir / "manifest.json")
     # Before: the replaced epoch measured as calibrate measured it on the same probes; after: the correction.
     registry = read_model(project / "data/calibration/registry.json", CalibrationRegistry)
     probes = {p.capture_id: p for p in registry.probes}
@@ -306,10 +388,11 @@ def test_derive_calibration_correction_leaves_the_parent_untouched(project_copy,
         assert 0 < p.after_rms_px <= p.threshold_px and p.after_rms_px != p.before_rms_px
     closing = next(p for p in record.validation.probes if p.purpose == "probe_close")
     assert closing.after_rms_px < closing.before_rms_px  # re-estimated on that very probe
-    assert record.files_from_parent == sum(1 for f in (parent_dir / "dataset").rglob("*") if f.is_file())
-    for f in (parent_dir / "dataset").rglob("*"):
-        if f.is_file():
-            assert sha256_file(candidate_dir / "dataset" / f.relative_to(parent_dir / "dataset")) == sha256_file(f)
+    parent_files = [f for f in (parent_dir / "dataset").rglob("*") if f.is_file()]
+    assert record.files_from_parent == len(parent_files) - 1
+    for f in parent_files:
+        if f.name != "demogate_calibration_epochs.json":
+            assert os.path.samefile(candidate_dir / "dataset" / f.relative_to(parent_dir / "dataset"), f)
     assert tree_state(parent_dir) == parent_state
 
     # The derived candidate goes through the same sign-off: its own hash, its own approvals.
@@ -334,6 +417,59 @@ def test_derive_calibration_correction_leaves_the_parent_untouched(project_copy,
     refused(release_cli(project, *derive, "--correction", str(correction_file)), "--version",
             "version 1.1.0 is already published")
     assert artifacts(project) == before
+
+    # One episode of the block only: it leaves the shared row for a new one, so its frames change.
+    one = good.epoch.first_episode
+    partial = good.model_copy(update={"epoch": good.epoch.model_copy(update={"last_episode": one})})
+    (tmp_path / "partial.json").write_text(partial.model_dump_json(indent=2))
+    proc = release_cli(project, "derive", "--parent", parent_version, "--version", "1.2.0", "--transform",
+                       "calibration_correction", "--correction", str(tmp_path / "partial.json"))
+    assert proc.returncode == 0, proc.stderr
+    split_dir = project / "releases/.candidates/1.2.0"
+    split = read_model(split_dir / "manifest.json", ReleaseManifest)
+    record = read_model(split_dir / "derivation.json", DerivationRecord)
+    new_row = len(parent.calibration.epoch_table)
+    assert record.affected_episodes == [one] and record.moved_episodes == {one: new_row}
+    assert split.calibration.epoch_table[:new_row] == parent.calibration.epoch_table
+    assert split.calibration.epoch_table[new_row] == {**parent.calibration.epoch_table[row],
+                                                      entity: good.epoch.epoch_id}
+    assert split.features[CALIBRATION_EPOCH_KEY].range.limit_max == [float(new_row)]
+    listed = {e.epoch_id: e.released_episodes for e in split.calibration.epochs}
+    assert listed[good.replaces] == len(expected) - 1 and listed[good.epoch.epoch_id] == 1
+    # The stock loader reads the moved episode's new row on every frame, the others' unchanged.
+    ds = load_dataset(split_dir / "dataset", split.repo_id)
+    columns = read_columns(ds, [CALIBRATION_EPOCH_KEY, "episode_index"])
+    for e in split.episodes:
+        values = set(columns[CALIBRATION_EPOCH_KEY].reshape(-1)[columns["episode_index"].reshape(-1)
+                                                                == e.lerobot_index].tolist())
+        assert values == {new_row if e.episode_uuid == one else parent_rows[e.episode_uuid]}
+    stats = json.loads((split_dir / "dataset/meta/stats.json").read_text())[CALIBRATION_EPOCH_KEY]
+    assert stats["max"] == [float(new_row)] and stats["count"] == [sum(e.n_frames for e in split.episodes)]
+    written = {f.removeprefix("dataset/") for f in record.files_written if f.startswith("dataset/")}
+    assert {"meta/stats.json", "meta/demogate_calibration_epochs.json"} <= written
+    assert any(f.startswith("data/") for f in written) and any(f.startswith("meta/episodes/") for f in written)
+    for f in parent_files:
+        rel = str(f.relative_to(parent_dir / "dataset"))
+        assert os.path.samefile(split_dir / "dataset" / rel, f) == (rel not in written), rel
+    assert {c.name for c in record.dataset_checks} == {"epoch_values", "epoch_table", "epoch_stats",
+                                                       "other_columns_unchanged"}
+    assert all(c.passed for c in record.dataset_checks) and record.gate_e.passed
+    # The same checks fire on a dataset that does not follow the manifest (the parent's, unrewritten).
+    stale = {c.name: c.passed for c in dataset_checks(parent_dir / "dataset", split, parent_dir / "dataset", [])}
+    assert stale == {"epoch_values": False, "epoch_table": False, "epoch_stats": False,
+                     "other_columns_unchanged": True}
+    assert tree_state(parent_dir) == parent_state
+
+    # A derived candidate publishes only on its own passed gate E.
+    approve(project, APPROVERS, candidate=split_dir)
+    gate_file = split_dir / GATE_E_REPORT
+    good_report = gate_file.read_text()
+    gate_file.write_text(json.dumps({**json.loads(good_report), "passed": False}))
+    refused(release_cli(project, "publish", "--candidate", str(split_dir)), str(gate_file), "passed")
+    assert not (project / "releases/1.2.0").exists()
+    gate_file.write_text(good_report)
+    assert release_cli(project, "publish", "--candidate", str(split_dir)).returncode == 0
+    assert store.verify("1.2.0") == [] and tree_state(parent_dir) == parent_state
 
 
 def run_until_killed(project: Path, cmd: list[str], trigger) -> tuple[int, list[str]]:
@@ -381,7 +517,7 @@ def test_sigkill_during_publish_and_convert_never_shows_a_partial_release(projec
     candidate = snapshot([project / "data/release", project / "data/release_lineage.json"])
     manifest = read_model(project / "data/release/manifest.json", ReleaseManifest)
     approve(project, APPROVERS)
-    n_files = sum(1 for f in (project / "data/release/dataset").rglob("*") if f.is_file()) + 2
+    n_files = sum(1 for f in (project / "data/release/dataset").rglob("*") if f.is_file()) + 3
 
     publish = [sys.executable, "-m", "demogate.release", "publish"]
     for trigger, must_land in ((lambda s: s.startswith("[publish] 1/"), True),
