@@ -158,16 +158,17 @@ def lengthen(t_master: np.ndarray, jobs: list[Job], minutes: float) -> tuple[np.
 
 
 def align_side(jobs: list[Job], t_master: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-    """What align runs per stream: one lookup, every column; cameras give the frame shown."""
-    from stages.align import resample_frames, resample_values
+    """What align runs per stream: one lookup, every column (streams with the same stamps share the
+    episode's lookup, as in align_episode); cameras give the frame shown."""
+    from stages.align import SharedLookups, resample_frames, resample_values
 
-    out = []
+    out, lookups = [], SharedLookups()
     for j in jobs:
         if j.method == "frame_hold":
             frame_index, r = resample_frames(j.stream, t_master)
             out.append(({"frame_index": frame_index}, r))
         else:
-            out.append(resample_values(j.stream, t_master, j.method))
+            out.append(resample_values(j.stream, t_master, j.method, lookups))
     return out
 
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -37,7 +38,10 @@ from demogate.rawstore import RawStore
 from demogate.stage import atomic_outputs, load_params, progress, run_stage
 from demogate.stream_health import stream_health
 from demogate.timeline import (
+    Bracket,
     Resampled,
+    bracket,
+    held_rows,
     repeated_mask,
     resample_frame_hold,
     resample_hold,
@@ -268,6 +272,8 @@ class PreparedStream:
 
     @property
     def t_corrected(self) -> np.ndarray:
+        if self.correction_s == 0.0 and math.copysign(1.0, self.correction_s) > 0:
+            return self.t  # t - 0.0 is t bit for bit: no copy of the stamps per lookup
         return self.t - self.correction_s
 
     @functools.cached_property
@@ -506,21 +512,51 @@ def resample_frames(s: PreparedStream, t: np.ndarray) -> tuple[np.ndarray, Resam
     return np.where(result.pad, -1, s.frame_index.take(np.maximum(result.index, 0))), result
 
 
-def resample_values(s: PreparedStream, t: np.ndarray, method: str) -> tuple[dict[str, np.ndarray], Resampled]:
+class SharedLookups:
+    """The lookups of one episode's streams at its master frames, kept for the episode.
+
+    A stream whose stamps are another's (action.mapped and action.sent are published together)
+    reuses the other's lookup; one on the same sample grid as an earlier one (same length: the
+    100 Hz streams of one control loop) starts from its rows instead of searching afresh.
+    """
+
+    def __init__(self) -> None:
+        self._found: list[tuple[object, np.ndarray, np.ndarray, object]] = []
+
+    def find(self, search, t_src: np.ndarray, t_query: np.ndarray):
+        """``search(t_src, t_query, guess)``, or what it gave before for the same stamps and queries."""
+        guess = None
+        for done, stamps, queries, found in self._found:
+            if queries is not t_query or len(stamps) != len(t_src):
+                continue
+            if done is search and stamps[0] == t_src[0] and stamps[-1] == t_src[-1] and np.array_equal(stamps, t_src):
+                return found
+            guess = found.left if isinstance(found, Bracket) else found.index
+        found = search(t_src, t_query, guess)
+        self._found.append((search, t_src, t_query, found))
+        return found
+
+
+def resample_values(s: PreparedStream, t: np.ndarray, method: str,
+                    lookups: SharedLookups | None = None) -> tuple[dict[str, np.ndarray], Resampled]:
     """Every float column of a (non-camera) stream at times ``t``, on one lookup for the stream.
 
     Observations are interpolated (quaternions slerped), commands held as they are, quaternions
-    included. Returns each column as (Q, width) and the lookup (ages, pad, rows used).
+    included. Returns each column as (Q, width) and the lookup (ages, pad, rows used). ``lookups``:
+    the episode's, so that streams with the same stamps share one.
     """
+    lookups = lookups if lookups is not None else SharedLookups()
+    t_src = s.t_corrected
     rotations = [f for f, _ in s.float_fields if f.endswith("quat")] if method == "linear" else []
     if method == "hold":
-        result = resample_hold(s.t_corrected, s.float_values, t)
+        result = resample_hold(t_src, s.float_values, t, lookups.find(held_rows, t_src, t))
         rotated = []
     else:
         kept = [s.float_values[:, cols] for f, cols in s.float_slices.items() if f not in rotations]
         plain = s.float_values if not rotations else (np.hstack(kept) if kept else None)
         result, rotated = resample_linear_and_slerp(
-            s.t_corrected, plain, [s.float_values[:, s.float_slices[f]] for f in rotations], t)
+            t_src, plain, [s.float_values[:, s.float_slices[f]] for f in rotations], t,
+            lookups.find(bracket, t_src, t) if len(t_src) >= 2 else None)
     out, start = {}, 0
     for f, width in s.float_fields:
         if f in rotations:
@@ -531,7 +567,8 @@ def resample_values(s: PreparedStream, t: np.ndarray, method: str) -> tuple[dict
     return out, result
 
 
-def resample_stream(s: PreparedStream, master: MasterFrames, cfg: AlignConfig, columns: dict) -> StreamAlignment:
+def resample_stream(s: PreparedStream, master: MasterFrames, cfg: AlignConfig, columns: dict,
+                    lookups: SharedLookups | None = None) -> StreamAlignment:
     name, t = s.spec.name, master.t
     ages = cfg.streams[name]
     method = _method(name, cfg)
@@ -540,7 +577,7 @@ def resample_stream(s: PreparedStream, master: MasterFrames, cfg: AlignConfig, c
         # A frame older than half a period is not this instant's frame: an earlier one reused.
         repeated = (np.abs(np.nan_to_num(result.age)) > 0.5 * s.period_s) | repeated_mask(result.index)
     else:
-        values, result = resample_values(s, t, method)
+        values, result = resample_values(s, t, method, lookups)
         columns.update({f"{name}.{f}": v for f, v in values.items()})
         rest = np.maximum(result.index, 0)
         other = np.maximum(result.neighbour if result.neighbour is not None else result.index, 0)
@@ -679,11 +716,12 @@ def align_episode(store: RawStore, uuid: str, cfg: AlignConfig, epochs: dict[str
                      "exposure": _term(master.u_exposure, "measured", "half the frame's exposure (exposure_s)"),
                      "transport": _term(np.zeros(len(t)), "none", "stamped at exposure (t_event)")},
         health=_health(m))]
+    lookups = SharedLookups()
     for spec in record.streams:
         if spec.name == cfg.master:
             continue
         if spec.name in streams:
-            alignments.append(resample_stream(streams[spec.name], master, cfg, columns))
+            alignments.append(resample_stream(streams[spec.name], master, cfg, columns, lookups))
         else:
             missing_stream_columns(spec, len(t), columns)
     write_table(out_file, columns)

@@ -2,6 +2,7 @@
 
 import numpy as np
 
+from demogate import timeline
 from demogate.timeline import (
     repeated_mask,
     resample_frame_hold,
@@ -67,3 +68,53 @@ def test_frame_hold_takes_the_frame_of_the_instant_and_never_a_later_one():
 
 def test_repeated_mask_flags_reused_frames():
     assert repeated_mask(np.array([0, 1, 1, 2, -1, -1])).tolist() == [False, False, True, False, False, False]
+
+
+def _awkward_streams():
+    """Stamps a recorder produces, and some it should not: jitter, drops, coincident stamps,
+    queries on stamps, before and after the stream, between floats, and a NaN stamp sorted last."""
+    rng = np.random.default_rng(7)
+    t = np.cumsum(rng.uniform(0.005, 0.015, 400))
+    t = np.delete(t, rng.choice(len(t), 40, replace=False))
+    t[100:103] = t[100]                                   # coincident stamps
+    t[-3:] = t[-3]                                        # coincident stamps at the end
+    on = t[rng.choice(len(t), 30)]
+    q = np.concatenate([rng.uniform(t[0] - 0.1, t[-1] + 0.1, 2000), on, np.nextafter(on, np.inf),
+                        np.nextafter(on, -np.inf), [t[0], t[-1], -np.inf, np.inf, t[0] - 1e-12]])
+    yield t, np.sort(q)
+    yield t, q                                            # unsorted queries: slower, still exact
+    yield t[:2], np.sort(q)
+    yield np.append(t, np.nan), np.sort(q)                # a NaN stamp: searchsorted orders it last
+    yield t, np.append(np.sort(q), np.nan)                # a NaN query
+    yield t, np.sort(q)[::8]                              # few queries: searchsorted itself
+    assert len(q) >= timeline._GUESSED_SEARCH_MIN_QUERIES  # the others take the guessed search
+
+
+def test_search_finds_what_searchsorted_finds():
+    from demogate.timeline import last_at_or_before
+
+    for t, q in _awkward_streams():
+        np.testing.assert_array_equal(last_at_or_before(t, q), np.searchsorted(t, q, side="right") - 1)
+
+
+def test_bracket_is_the_first_sample_at_or_after_t_and_the_one_before():
+    from demogate.timeline import bracket
+
+    for t, q in _awkward_streams():
+        b = bracket(t, q)
+        right = np.clip(np.searchsorted(t, q, side="left"), 1, len(t) - 1)
+        np.testing.assert_array_equal(b.right, right)
+        np.testing.assert_array_equal(b.left, right - 1)
+
+
+def test_a_guess_from_a_neighbouring_stream_changes_nothing_but_the_work():
+    from demogate.timeline import bracket, held_rows
+
+    for t, q in _awkward_streams():
+        exact = np.searchsorted(t, q, side="right") - 1
+        rng = np.random.default_rng(3)
+        # right, shifted by a sample, off here and there, and wrong everywhere
+        for guess in (exact, exact + 1, exact + rng.integers(-2, 3, len(q)), rng.integers(-5, len(t) + 5, len(q))):
+            np.testing.assert_array_equal(timeline.last_at_or_before(t, q, guess), exact)
+            np.testing.assert_array_equal(held_rows(t, q, guess).index, held_rows(t, q).index)
+            np.testing.assert_array_equal(bracket(t, q, guess).left, bracket(t, q).left)
