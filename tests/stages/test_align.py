@@ -23,7 +23,8 @@ from demogate.io import column_array, read_model, read_table
 from demogate.rawstore import RawStore
 from demogate.stage import load_params
 from schemas.aligned import MASK_KINDS, AlignedIndex
-from stages.align import AlignParams, prepare_stream, synchronise_clocks
+from demogate.timeline import bracket, held_rows
+from stages.align import AlignParams, SharedLookups, prepare_stream, synchronise_clocks
 from tests.helpers import compose_params, copy_project, run_stage
 
 SCENE_DELAY_S = 0.333   # seed 002: the encoder stamps frames a third of a second after the shutter
@@ -480,3 +481,25 @@ def test_an_episode_without_its_master_camera_is_listed_unaligned_and_split_reje
     excluded = {e.episode_uuid: e for e in split.excluded}
     assert excluded[victim["episode_uuid"]].verdict == "reject"
     assert "align:master_stream_missing" in excluded[victim["episode_uuid"]].reasons
+
+
+def _same_lookup(a, b) -> None:
+    for name, value in vars(a).items():
+        np.testing.assert_array_equal(value, vars(b)[name], err_msg=name)
+
+
+def test_streams_share_a_lookup_only_where_their_stamps_are_the_same():
+    rng = np.random.default_rng(11)
+    t_master = np.sort(rng.uniform(0.0, 60.0, 1500))
+    published = np.cumsum(rng.uniform(0.009, 0.011, 6000))  # a 100 Hz stream, jittered
+    same = published.copy()                                 # another stream published with it
+    # The same loop's grid on another clock, two samples dropped (its rows shift there) and two more at the end.
+    nearby = np.append(np.delete(published, [100, 2000]), published[-1] + [0.01, 0.02]) + 4e-4
+    other = published[::2]                                  # another rate
+    lookups = SharedLookups()
+    first = lookups.find(held_rows, published, t_master)
+    assert lookups.find(held_rows, same, t_master) is first
+    for search, stamps in ((bracket, published), (bracket, nearby), (held_rows, nearby), (held_rows, other)):
+        found = lookups.find(search, stamps, t_master)
+        assert found is not first
+        _same_lookup(found, search(stamps, t_master))
