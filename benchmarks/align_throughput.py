@@ -8,8 +8,8 @@ does the same lookups with one vectorised search per stream over all frames and 
 itself calls, with the episode's ``SharedLookups`` as align_episode passes it: streams with the
 same stamps share a lookup, and one on another's sample grid starts from that one's rows). Both
 run here on the same prepared streams (probe offsets, clock-jump and cross-correlation
-corrections already applied; columns read from the tables before either is timed), taking
-turns, their outputs are compared value by value, and the ratio of their frame rates is printed.
+corrections already applied; columns read from the tables before either is timed), their
+outputs are compared value by value, and the ratio of their frame rates is printed.
 
 Two lengths are measured, because the reference costs O(frames) in Python while align pays a
 fixed per-stream cost of a few dozen numpy calls: the recorded episodes as they are (the default
@@ -210,9 +210,8 @@ def best_of(repeats: int, fn) -> tuple[float, object]:
 
 
 def measure_throughput(store, cfg, repeats: int, minutes: float | None) -> dict:
-    """Both sides on every episode, taking turns: the best of 3 runs of the reference and of ``repeats``
-    of align (the host is shared: the minimum is the least disturbed run of each). ``minutes``: the
-    lengthened episodes instead of the recorded ones."""
+    """Both sides on every episode, best of ``repeats`` each (the host is shared: the minimum is the
+    least disturbed run of each). ``minutes``: the lengthened episodes instead of the recorded ones."""
     frames, ref_s, vec_s, worst, lookups, copies = 0, 0.0, 0.0, 0.0, 0, 1
     for uuid in store.episode_uuids:
         t_master, jobs = episode_streams(store, uuid, cfg)
@@ -222,17 +221,10 @@ def measure_throughput(store, cfg, repeats: int, minutes: float | None) -> dict:
         frame_times = t_master.tolist()
         times = [j.stream.t_corrected.tolist() for j in jobs]  # like ROS message queues: ready before the loop
         lookups += len(t_master) * sum(len(j.quantities) for j in jobs)
-        # The two sides take turns (the reference's 3 runs among align's first ones), so that a busy
-        # spell of the shared host slows both rather than one of them.
-        ref_best = vec_best = math.inf
-        for turn in range(max(3, repeats)):
-            if turn < 3:
-                seconds, ref = best_of(1, lambda: reference_side(jobs, frame_times, times))
-                ref_best = min(ref_best, seconds)
-            seconds, vec = best_of(1, lambda: align_side(jobs, t_master))
-            vec_best = min(vec_best, seconds)
-        ref_s += ref_best
-        vec_s += vec_best
+        seconds, ref = best_of(3, lambda: reference_side(jobs, frame_times, times))
+        ref_s += seconds
+        seconds, vec = best_of(repeats, lambda: align_side(jobs, t_master))
+        vec_s += seconds
         worst = max(worst, compare(uuid, jobs, ref, vec))
     duration = frames / (1.0 / float(np.median(np.diff(t_master)))) / len(store.episode_uuids)
     return {"episodes": len(store.episode_uuids), "frames": frames, "lookups": lookups, "copies": copies,
@@ -296,8 +288,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--project", type=Path, default=Path("."), help="directory holding data/raw_store")
     parser.add_argument("--build", action="store_true", help="build the tiny run in a temp dir and use it")
-    parser.add_argument("--repeats", type=int, default=20, help="repetitions of the (fast) vectorised pass; "
-                                                               "the reference loop runs 3 times; the best of each counts")
+    parser.add_argument("--repeats", type=int, default=20, help="repetitions of the (fast) vectorised pass at "
+                                                               "both lengths; the reference loop runs 3 times; "
+                                                               "the best of each counts")
     parser.add_argument("--minutes", type=float, default=5.0, help="length of the lengthened episodes")
     args = parser.parse_args()
     project = build_tiny() if args.build else args.project.resolve()
@@ -317,7 +310,9 @@ def main() -> None:
     store = RawStore(project / "data/raw_store")
     registry = read_model(project / "data/calibration/registry.json", CalibrationRegistry)
     results = {"recorded": measure_throughput(store, cfg, args.repeats, None),
-               "long": measure_throughput(store, cfg, max(3, args.repeats // 4), args.minutes)}
+               # As many align runs on the long episodes: one takes milliseconds, and the first few after
+               # the reference loop run on the caches and heap that loop left (up to 3x slower).
+               "long": measure_throughput(store, cfg, args.repeats, args.minutes)}
     for label, r in results.items():
         what = ("recorded episodes as they are" if label == "recorded" else
                 f"recorded streams concatenated {r['copies']}x with shifted times")
