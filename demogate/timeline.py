@@ -50,14 +50,15 @@ def last_at_or_before(t_src: np.ndarray, t_query: np.ndarray, guess: np.ndarray 
     ``np.searchsorted(t_src, t_query, side="right") - 1``, exactly.
 
     ``guess``: the rows another stream on the same sample grid (same rate and span, its stamps a
-    little apart) found for these queries. Shifted by the difference at the first query, each is
+    little apart) found for these queries. Shifted by the difference at one query, each is
     checked against this stream's stamps, and only the queries it misses are searched. Few
     queries are searched directly: the check would cost more than it saves.
     """
     n = len(t_src)
     if guess is not None and n >= 2 and len(guess) == len(t_query) >= _GUESSED_SEARCH_MIN_QUERIES:
-        first = int(np.searchsorted(t_src, t_query[0], side="right")) - 1
-        row = guess + (first - int(guess[0]))
+        # Shifted at a middle query: the first and last may lie outside either stream (pad, clipped rows).
+        middle = len(t_query) // 2
+        row = guess + (int(np.searchsorted(t_src, t_query[middle], side="right")) - 1 - int(guess[middle]))
         np.maximum(row, 0, out=row)
         np.minimum(row, n - 2, out=row)
         # t[row] <= t < t[row + 1] names the row uniquely; NaN on either side fails it.
