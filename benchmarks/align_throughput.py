@@ -3,11 +3,13 @@
 The reference does what seed 001's scripts do: for every master frame and every quantity, a
 binary search (``bisect``) for the bracketing samples, then linear interpolation (slerp for a
 rotation that is interpolated, a hold for commands, a frame pick for cameras) in Python. Align
-does the same lookups with one ``searchsorted`` per stream over all frames and all its columns
+does the same lookups with one vectorised search per stream over all frames and all its columns
 (``stages.align.resample_values`` / ``resample_frames``: the functions align's resample_stream
-itself calls). Both run here on the same prepared streams (probe offsets, clock-jump and
-cross-correlation corrections already applied; columns read from the tables before either is
-timed), their outputs are compared value by value, and the ratio of their frame rates is printed.
+itself calls, with the episode's ``SharedLookups`` as align_episode passes it: streams with the
+same stamps share a lookup, and one on another's sample grid starts from that one's rows). Both
+run here on the same prepared streams (probe offsets, clock-jump and cross-correlation
+corrections already applied; columns read from the tables before either is timed), their
+outputs are compared value by value, and the ratio of their frame rates is printed.
 
 Two lengths are measured, because the reference costs O(frames) in Python while align pays a
 fixed per-stream cost of a few dozen numpy calls: the recorded episodes as they are (the default
@@ -158,16 +160,17 @@ def lengthen(t_master: np.ndarray, jobs: list[Job], minutes: float) -> tuple[np.
 
 
 def align_side(jobs: list[Job], t_master: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-    """What align runs per stream: one lookup, every column; cameras give the frame shown."""
-    from stages.align import resample_frames, resample_values
+    """What align runs per stream: one lookup, every column (streams with the same stamps share the
+    episode's lookup, as in align_episode); cameras give the frame shown."""
+    from stages.align import SharedLookups, resample_frames, resample_values
 
-    out = []
+    out, lookups = [], SharedLookups()
     for j in jobs:
         if j.method == "frame_hold":
             frame_index, r = resample_frames(j.stream, t_master)
             out.append(({"frame_index": frame_index}, r))
         else:
-            out.append(resample_values(j.stream, t_master, j.method))
+            out.append(resample_values(j.stream, t_master, j.method, lookups))
     return out
 
 
@@ -285,8 +288,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--project", type=Path, default=Path("."), help="directory holding data/raw_store")
     parser.add_argument("--build", action="store_true", help="build the tiny run in a temp dir and use it")
-    parser.add_argument("--repeats", type=int, default=20, help="repetitions of the (fast) vectorised pass; "
-                                                               "the reference loop runs 3 times; the best of each counts")
+    parser.add_argument("--repeats", type=int, default=20, help="repetitions of the (fast) vectorised pass at "
+                                                               "both lengths; the reference loop runs 3 times; "
+                                                               "the best of each counts")
     parser.add_argument("--minutes", type=float, default=5.0, help="length of the lengthened episodes")
     args = parser.parse_args()
     project = build_tiny() if args.build else args.project.resolve()
@@ -306,7 +310,9 @@ def main() -> None:
     store = RawStore(project / "data/raw_store")
     registry = read_model(project / "data/calibration/registry.json", CalibrationRegistry)
     results = {"recorded": measure_throughput(store, cfg, args.repeats, None),
-               "long": measure_throughput(store, cfg, max(3, args.repeats // 4), args.minutes)}
+               # As many align runs on the long episodes: one takes milliseconds, and the first few after
+               # the reference loop run on the caches and heap that loop left (up to 3x slower).
+               "long": measure_throughput(store, cfg, args.repeats, args.minutes)}
     for label, r in results.items():
         what = ("recorded episodes as they are" if label == "recorded" else
                 f"recorded streams concatenated {r['copies']}x with shifted times")
