@@ -66,7 +66,7 @@ stages:
     metrics: [{summaries/split.json: {cache: false}}]
   convert:
     cmd: python -m stages.convert
-    deps: [stages/convert.py, demogate/lerobot_io.py, demogate/video.py, demogate/release_manifest.py,
+    deps: [stages/convert.py, demogate/lerobot_io.py, demogate/release_stats.py, demogate/video.py, demogate/release_manifest.py,
            demogate/release/store.py, demogate/sim/kinematics.py, demogate/sim/scene.py, demogate/sim/safety.py,
            schemas, requirements.lock, data/raw_store, data/aligned, data/calibration, data/splits,
            reports/gates/gate_a.json, reports/gates/gate_b.json,
@@ -82,7 +82,7 @@ stages:
     metrics: [{summaries/gate_e.json: {cache: false}}]
   train:
     cmd: python -m stages.train
-    deps: [stages/train.py, demogate/policy.py, schemas, data/release, data/splits, reports/gates/gate_e.json]
+    deps: [stages/train.py, demogate/policy.py, demogate/release_stats.py, schemas, data/release, data/splits, reports/gates/gate_e.json]
     params: [train]
     outs: [models/act]
     metrics: [{metrics/train.json: {cache: false}}]

@@ -457,3 +457,45 @@ def subset_stats(root: str | Path, episode_indices: Sequence[int]) -> dict[str, 
     if missing := sorted(wanted - found):
         raise ValueError(f"{root}: episodes {missing} not in the dataset")
     return aggregate_stats(per_episode)
+
+
+def iter_episode_video_frames(
+    root: str | Path, video_key: str, episode_indices: Iterable[int]
+) -> Iterable[tuple[int, int, np.ndarray]]:
+    """``(episode_index, frame_index, uint8 (H, W, 3))`` of ``video_key`` for the given episodes, decoded
+    from the dataset's mp4 files in file order, one frame in memory at a time.
+
+    LeRobot v3 concatenates episodes into shared video files; an episode's frames are those whose
+    presentation time lies in its ``[from_timestamp, to_timestamp)`` (half a frame of tolerance), and a
+    frame's index is its offset from ``from_timestamp`` in frame periods.
+    """
+    import av
+    import pyarrow.parquet as pq
+
+    root = Path(root)
+    info = json.loads((root / "meta" / "info.json").read_text())
+    fps = float(info["fps"])
+    wanted = {int(i) for i in episode_indices}
+    prefix = f"videos/{video_key}/"
+    spans: dict[tuple[int, int], list[tuple[float, float, int]]] = {}
+    for path in sorted((root / "meta" / "episodes").glob("*/*.parquet")):
+        table = pq.read_table(path).to_pydict()
+        for row, ep in enumerate(table["episode_index"]):
+            if ep in wanted:
+                file = (int(table[prefix + "chunk_index"][row]), int(table[prefix + "file_index"][row]))
+                spans.setdefault(file, []).append((float(table[prefix + "from_timestamp"][row]),
+                                                   float(table[prefix + "to_timestamp"][row]), int(ep)))
+    if missing := wanted - {ep for s in spans.values() for _, _, ep in s}:
+        raise ValueError(f"{root}: episodes {sorted(missing)} have no {video_key} video in meta/episodes")
+    half = 0.5 / fps
+    for (chunk, file_index), file_spans in sorted(spans.items()):
+        path = root / info["video_path"].format(video_key=video_key, chunk_index=chunk, file_index=file_index)
+        file_spans.sort()
+        with av.open(str(path)) as container:
+            stream = container.streams.video[0]
+            for frame in container.decode(stream):
+                t = float(frame.pts * stream.time_base)
+                for start, end, ep in file_spans:
+                    if start - half <= t < end - half:
+                        yield ep, int(round((t - start) * fps)), frame.to_ndarray(format="rgb24")
+                        break

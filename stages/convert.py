@@ -29,6 +29,7 @@ from demogate.lerobot_io import (
     build_features,
     write_dataset,
 )
+from demogate.release_stats import write_release_stats
 from demogate.rawstore import RawStore
 from demogate.release.store import ReleaseStore, git_state
 from demogate.sim.kinematics import ForwardKinematics
@@ -96,6 +97,7 @@ class ConvertConfig(StrictModel):
         if parent is not None and version is not None and semver_key(version) <= semver_key(parent):
             raise ValueError(f"parent_version {parent} must precede version {version}")
         return parent
+    stats_split: str = "split_in_domain"  # its train-only stats replace meta/stats.json
 
 
 class ConvertParams(StrictModel):
@@ -216,6 +218,8 @@ def convert(params: ConvertParams, out_dir: Path) -> tuple[ReleaseManifest, int]
 
     summary = write_dataset(out_dir / "dataset", params.convert.repo_id, fps, features, frames(),
                             robot_type=params.robot.name, video_codec=params.convert.video_codec)
+    # LeRobot's stats.json covers every episode: replace it with train-only stats, one file per split.
+    write_release_stats(summary.root, splits, summary.episode_uuids, primary=params.convert.stats_split)
     write_model(out_dir / "dataset" / CALIBRATION_EPOCH_TABLE_FILE, CalibrationEpochTable(entries=table))
     manifest = release_manifest(params, store, index, splits, summary, features, units, ranges, table, epoch_of,
                                 out_dir)

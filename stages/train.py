@@ -11,7 +11,7 @@ from pathlib import Path
 
 from demogate.errors import InputError
 from demogate.io import read_model, write_json, write_model
-from demogate.lerobot_io import subset_stats
+from demogate.release_stats import read_split_stats, stats_arrays, stats_path
 from demogate.policy import ACTTrainConfig, train_act
 from demogate.stage import (
     atomic_outputs,
@@ -59,7 +59,9 @@ def train(params: TrainParams, out_dir: Path):
     by_uuid = {e.episode_uuid: e.lerobot_index for e in manifest.episodes}
     indices = sorted(by_uuid[u] for u in split.train)
     dataset_root = RELEASE / manifest.dataset_dir
-    stats = subset_stats(dataset_root, indices)
+    # Fitted by convert on exactly this manifest's train list; refused if it drifted from the manifest.
+    split_stats = read_split_stats(dataset_root, cfg.split, split, by_uuid)
+    stats = stats_arrays(split_stats)
     act_cfg = ACTTrainConfig(**cfg.model_dump(exclude={"split"}))
     result = train_act(dataset_root, manifest.repo_id, indices, act_cfg, out_dir,
                        progress=lambda step, loss: progress("train", step, cfg.steps, f"loss {loss:.4f}"),
@@ -67,7 +69,7 @@ def train(params: TrainParams, out_dir: Path):
     (out_dir / TRAINED_ON).write_text(json.dumps({
         "release_version": manifest.version, "repo_id": manifest.repo_id, "split": cfg.split,
         "split_query_hash": split.query_hash, "train_episodes": split.train,
-        "stats": "train split only", "config": cfg.model_dump()}, indent=2) + "\n")
+        "stats": str(stats_path(cfg.split)), "config": cfg.model_dump()}, indent=2) + "\n")
     return manifest, result
 
 
