@@ -185,11 +185,12 @@ def range_audit(features: Mapping[str, dict], stats: Mapping[str, Mapping[str, n
     return entries
 
 
-def compute_split_stats(root: str | Path, splits: Mapping[str, SplitManifest],
-                        episode_uuids: Sequence[str]) -> dict[str, SplitStats]:
+def compute_split_stats(root: str | Path, splits: Mapping[str, SplitManifest], episode_uuids: Sequence[str],
+                        *, rewrite_episode_stats: bool = False) -> dict[str, SplitStats]:
     """Train-only statistics and range audit of every split; ``episode_uuids[i]`` is episode_index ``i``.
 
-    Rows are read once and videos decoded once for all splits.
+    Rows are read once and videos decoded once for all splits. ``rewrite_episode_stats`` also makes
+    the per-episode statistics in ``meta/episodes`` exact (see :func:`_rewrite_episode_stats`).
     """
     root = Path(root)
     features = _info_features(root)
@@ -201,8 +202,7 @@ def compute_split_stats(root: str | Path, splits: Mapping[str, SplitManifest],
         if not split.train:
             raise InputError(f"split {name}", "no train episodes to fit statistics on", field="train")
     episode_of_row, rows = read_numeric_rows(root, numeric_keys(features))
-    needed = sorted({index_of[u] for s in splits.values() for u in s.train})
-    histograms = {key: episode_pixel_histograms(root, key, needed) for key in image_keys(features)}
+    histograms = {key: episode_pixel_histograms(root, key, range(len(episode_uuids))) for key in image_keys(features)}
     out = {}
     for name, split in splits.items():
         train_idx = [index_of[u] for u in split.train]
@@ -220,20 +220,56 @@ def compute_split_stats(root: str | Path, splits: Mapping[str, SplitManifest],
             stats=_to_json(stats),
             range_audit=range_audit(features, stats, rows, train, heldout, episode_of_row,
                                     dict(enumerate(episode_uuids))))
+    if rewrite_episode_stats:
+        _rewrite_episode_stats(root, features, episode_of_row, rows, histograms)
     return out
+
+
+def _rewrite_episode_stats(root: Path, features: Mapping[str, dict], episode_of_row: np.ndarray,
+                           rows: Mapping[str, np.ndarray], histograms: Mapping[str, dict]) -> None:
+    """Replace the per-episode ``stats/<feature>/<stat>`` columns of ``meta/episodes`` with exact values.
+
+    LeRobot fits them in float32 through mean-of-squares and histogram quantiles: a constant float32
+    column gets a std of ~1e-5 instead of 0, which checkers rightly report as stats that disagree with
+    the data, and tools that merge datasets aggregate these numbers.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    for path in sorted((root / "meta" / "episodes").glob("*/*.parquet")):
+        table = pq.read_table(path)
+        episodes = table.column("episode_index").to_pylist()
+        per_episode = []
+        for ep in episodes:
+            stats = {key: _feature_stats(values[episode_of_row == ep], features[key]["shape"])
+                     for key, values in rows.items()}
+            for key, per in histograms.items():
+                stats[key] = histogram_stats(*per[ep])
+            per_episode.append(stats)
+        for name in table.column_names:
+            if not name.startswith("stats/"):
+                continue
+            key, stat = name[len("stats/"):].rsplit("/", 1)
+            if key not in per_episode[0] or stat not in per_episode[0][key]:
+                continue  # a statistic LeRobot stores that we do not fit: left as written
+            field = table.schema.field(name)
+            values = pa.array([np.asarray(s[key][stat]).tolist() for s in per_episode], type=field.type)
+            table = table.set_column(table.column_names.index(name), field, values)
+        pq.write_table(table, path)
 
 
 def write_release_stats(root: str | Path, splits: Mapping[str, SplitManifest], episode_uuids: Sequence[str],
                         primary: str) -> dict[str, SplitStats]:
     """Write ``meta/demogate_stats/<split>.json`` for every split and make ``meta/stats.json`` the
-    ``primary`` split's train-only statistics, so stock LeRobot loaders normalise without leakage."""
+    ``primary`` split's train-only statistics, so stock LeRobot loaders normalise without leakage; the
+    per-episode statistics in ``meta/episodes`` become exact too."""
     from lerobot.datasets.io_utils import write_stats
 
     root = Path(root)
     if primary not in splits:
         raise InputError("params.yaml", f"stats split {primary!r} is not among the split manifests "
                          f"{sorted(splits)}", field="convert.stats_split")
-    result = compute_split_stats(root, splits, episode_uuids)
+    result = compute_split_stats(root, splits, episode_uuids, rewrite_episode_stats=True)
     result[primary] = result[primary].model_copy(update={"replaces_meta_stats": True})
     for name, split_stats in result.items():
         write_model(root / stats_path(name), split_stats)

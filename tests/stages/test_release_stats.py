@@ -121,3 +121,15 @@ def test_train_refuses_statistics_that_do_not_match_the_split(project_copy, edit
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert str(stats_path(SPLIT)) in proc.stderr and field in proc.stderr
     assert snapshot([project_copy / "models", project_copy / "metrics"]) == before
+
+
+def test_per_episode_stats_in_meta_episodes_are_exact(tiny_project):
+    _, root = _release(tiny_project)
+    meta = pq.read_table(next((root / "meta/episodes").glob("*/*.parquet"))).to_pydict()
+    for key in ("demogate.uncertainty", "observation.state"):
+        episode, values = _raw_rows(root, key)
+        for row, ep in enumerate(meta["episode_index"]):
+            rows = values[episode == ep]
+            # LeRobot's float32 mean-of-squares leaves ~1e-5 on constant columns; exact is exactly 0 there.
+            np.testing.assert_array_equal(meta[f"stats/{key}/std"][row], rows.std(axis=0))
+            np.testing.assert_array_equal(meta[f"stats/{key}/q50"][row], np.quantile(rows, 0.5, axis=0))
