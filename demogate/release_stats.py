@@ -274,6 +274,14 @@ def write_release_stats(root: str | Path, splits: Mapping[str, SplitManifest], e
     for name, split_stats in result.items():
         write_model(root / stats_path(name), split_stats)
     write_stats(stats_arrays(result[primary]), root)
+    # info.json's "splits" is LeRobot's declaration of which episodes are train (its writer puts every
+    # episode there); auditors compare stats.json with it, so it names the episodes the stats came from.
+    info_path = root / "meta" / "info.json"
+    info = json.loads(info_path.read_text())
+    index_of = {u: i for i, u in enumerate(episode_uuids)}
+    info["splits"] = {"train": sorted(result[primary].train_episode_indices),
+                      "test": sorted(index_of[u] for u in result[primary].heldout_episode_uuids)}
+    info_path.write_text(json.dumps(info, indent=4) + "\n")
     return result
 
 

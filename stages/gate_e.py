@@ -302,6 +302,8 @@ def hold_and_interpolation(dataset, index, store: RawStore, aligned_dir: Path, u
 def raw_video_frames(path: Path, wanted: set[int]) -> dict[int, np.ndarray]:
     """The frames at ``wanted`` positions of a raw video, decoding the file once, keeping only those."""
     out = {}
+    if not wanted:
+        return out
     with av.open(str(path)) as container:
         for i, frame in enumerate(container.decode(container.streams.video[0])):
             if i in wanted:
@@ -322,53 +324,79 @@ def _mad(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.abs(a.astype(np.float32) - b.astype(np.float32)).mean())
 
 
-def decode_drift(root: Path, dataset, index, store: RawStore, aligned_dir: Path, uuid_of: dict[int, str],
-                 lengths: dict[int, int], half_window: int = DRIFT_HALF_WINDOW) -> tuple[list[str], list[str], list[dict]]:
-    """(drifted samples, skipped samples with the reason, one row per compared sample).
+def drift_centres(n_frames: int, half_window: int = DRIFT_HALF_WINDOW) -> list[int]:
+    """The start, middle and end sample of an episode, each with a whole window inside it."""
+    return sorted({min(max(c, half_window), max(n_frames - 1 - half_window, 0))
+                   for c in (0, n_frames // 2, n_frames - 1)})
 
-    At the start, middle and end of each episode, the release frames of a short window are compared
-    with the raw frames the aligned table names for them, shifted by -1, 0 and +1 raw frames: the
-    unshifted match must be the best. One lossy frame alone cannot decide this (h264 at a high crf
-    leaves more difference to the right frame than motion leaves between neighbours), a window can: a
-    dropped or repeated frame shifts every later frame by one. Windows whose raw frames never change
-    (neighbours identical) are skipped with that reason.
+
+def window_frames(centres: list[int], n_frames: int, half_window: int = DRIFT_HALF_WINDOW) -> set[int]:
+    return {c + j for c in centres for j in range(-half_window, half_window + 1) if 0 <= c + j < n_frames}
+
+
+def raw_frames_needed(named: np.ndarray, frames: set[int]) -> set[int]:
+    return {int(named[k]) + d for k in frames for d in (-1, 0, 1) if named[k] >= 0 and named[k] + d >= 0}
+
+
+def window_drift(release: dict[int, np.ndarray], raw: dict[int, np.ndarray], named: np.ndarray, centre: int,
+                 half_window: int = DRIFT_HALF_WINDOW) -> tuple[str, dict[int, float] | None]:
+    """One sample's verdict: ``("ok" | "drift" | "identical" | "padded" | "undecodable", costs by shift)``.
+
+    ``release`` and ``raw`` map frame positions to thumbnails (:func:`_thumbnail`); ``named[k]`` is the
+    raw frame the aligned table names for release frame ``k`` (-1: none). The release frames of the
+    window are compared with the named raw frames shifted by -1, 0 and +1: the unshifted match must be
+    the best. One lossy frame alone cannot decide this (h264 at a high crf leaves more difference to the
+    right frame than motion leaves between neighbours); a window can, and a dropped or repeated frame
+    shifts every later frame by one.
     """
+    frames = [k for k in range(centre - half_window, centre + half_window + 1)
+              if 0 <= k < len(named) and named[k] >= 0 and all(int(named[k]) + d in raw for d in (-1, 0, 1))]
+    if not frames:
+        return "padded", None
+    if any(k not in release for k in frames):
+        return "undecodable", None
+    motion = max(_mad(raw[int(named[k])], raw[int(named[k]) + d]) for k in frames for d in (-1, 1))
+    if motion <= IDENTICAL_NEIGHBOURS:
+        return "identical", None
+    cost = {d: float(np.mean([_mad(release[k], raw[int(named[k]) + d]) for k in frames])) for d in (-1, 0, 1)}
+    return ("ok" if min(cost, key=cost.get) == 0 else "drift"), cost
+
+
+def decode_drift(root: Path, dataset, index, store: RawStore, aligned_dir: Path, uuid_of: dict[int, str],
+                 lengths: dict[int, int]) -> tuple[list[str], list[str], list[dict]]:
+    """(drifted samples, skipped samples with the reason, one row per compared sample), per camera at the
+    start, middle and end of every episode (:func:`window_drift`)."""
     drift, skipped, rows = [], [], []
-    centres = {ep: sorted({min(max(c, half_window), max(n - 1 - half_window, 0))
-                           for c in (0, n // 2, n - 1)}) for ep, n in lengths.items()}
-    needed = {ep: {c + j for c in cs for j in range(-half_window, half_window + 1) if 0 <= c + j < lengths[ep]}
-              for ep, cs in centres.items()}
+    centres = {ep: drift_centres(n) for ep, n in lengths.items()}
+    needed = {ep: window_frames(cs, lengths[ep]) for ep, cs in centres.items()}
+    reasons = {"padded": "padded, no raw frame named",
+               "identical": "the named raw frames and their neighbours are identical"}
     for key in dataset.meta.video_keys:
         camera = key[len(IMAGE_PREFIX):]
-        release = {(ep, k): _thumbnail(img) for ep, k, img in iter_episode_video_frames(root, key, sorted(needed))
-                   if k in needed[ep]}
+        release: dict[int, dict[int, np.ndarray]] = {ep: {} for ep in needed}
+        for ep, k, img in iter_episode_video_frames(root, key, sorted(needed)):
+            if k in needed[ep]:
+                release[ep][k] = _thumbnail(img)
         for ep in sorted(centres):
             uuid = uuid_of[ep]
             file = aligned_dir / "episodes" / index[uuid].file
             named = column_array(read_table(file), f"camera.{camera}.frame_index", file)
             video_file = next(c.video_file for c in store.record(uuid).cameras if c.name == camera)
-            wanted = {int(named[k]) + d for k in needed[ep] for d in (-1, 0, 1) if named[k] >= 0 and named[k] + d >= 0}
-            raw = {i: _thumbnail(img) for i, img in raw_video_frames(store.path(uuid, video_file), wanted).items()}
+            raw = {i: _thumbnail(img) for i, img in
+                   raw_video_frames(store.path(uuid, video_file), raw_frames_needed(named, needed[ep])).items()}
             for centre in centres[ep]:
-                frames = [k for k in range(centre - half_window, centre + half_window + 1)
-                          if k in needed[ep] and named[k] >= 0 and all(int(named[k]) + d in raw for d in (-1, 0, 1))]
-                where = f"{uuid} {camera} frames {centre - half_window}..{centre + half_window}"
-                if missing := [k for k in frames if (ep, k) not in release]:
-                    drift.append(f"{where}: frames {missing[:3]} not decodable from the release video")
+                where = f"{uuid} {camera} frames around {centre}"
+                verdict, cost = window_drift(release[ep], raw, named, centre)
+                if verdict in reasons:
+                    skipped.append(f"{where}: {reasons[verdict]}")
                     continue
-                if not frames:
-                    skipped.append(f"{where}: padded, no raw frame named")
+                if verdict == "undecodable":
+                    drift.append(f"{where}: not decodable from the release video")
                     continue
-                motion = max(_mad(raw[int(named[k])], raw[int(named[k]) + d]) for k in frames for d in (-1, 1))
-                if motion <= IDENTICAL_NEIGHBOURS:
-                    skipped.append(f"{where}: the named raw frames and their neighbours are identical")
-                    continue
-                cost = {d: float(np.mean([_mad(release[(ep, k)], raw[int(named[k]) + d]) for k in frames]))
-                        for d in (-1, 0, 1)}
                 best = min(cost, key=cost.get)
                 rows.append({"episode_uuid": uuid, "camera": camera, "centre": centre, "best_shift": best,
                              "cost_named": cost[0], "cost_neighbour": min(cost[-1], cost[1])})
-                if best != 0:
+                if verdict == "drift":
                     drift.append(f"{where}: release frames match raw frames shifted by {best:+d} "
                                  f"({cost[best]:.2f}) better than the named ones ({cost[0]:.2f})")
     return drift, skipped, rows

@@ -168,3 +168,60 @@ def test_one_sample_traces_from_the_manifest_to_the_raw_row_at_its_event_time(ti
     raw_action = np.append(column_array(raw, "joint_target")[row], column_array(raw, "gripper_target")[row])
     np.testing.assert_array_equal(item["action"].numpy(), raw_action.astype(np.float32))
     assert column_array(raw, "seq")[row] == column_array(aligned, "action.sent.seq")[k]
+
+
+def _moving_scene(n_frames: int) -> np.ndarray:
+    """Distinct frames: a bright square sweeping across a gradient, a little further every frame."""
+    y, x = np.mgrid[0:96, 0:96]
+    frames = np.empty((n_frames, 96, 96, 3), np.uint8)
+    for i in range(n_frames):
+        frame = np.stack([(x + i) % 96 * 2, (y * 2 + i // 3) % 192, np.full_like(x, 60)], axis=-1)
+        cx, cy = (i * 3) % 80, (i // 27 * 11) % 80
+        frame[cy:cy + 16, cx:cx + 16] = 250
+        frames[i] = frame
+    return frames
+
+
+@pytest.mark.slow
+def test_a_four_minute_episode_shows_no_decode_drift_and_a_lost_frame_is_found(tmp_path):
+    from demogate.lerobot_io import AlignedEpisodeFrames, build_features, iter_episode_video_frames, write_dataset
+    from stages.gate_e import (
+        _mad,
+        _thumbnail,
+        drift_centres,
+        raw_frames_needed,
+        raw_video_frames,
+        window_drift,
+        window_frames,
+    )
+
+    fps, n = 20, 4 * 60 * 20
+    raw_frames = _moving_scene(n + 4)
+    raw_path = tmp_path / "camera.wrist.mp4"
+    encode_video(raw_path, raw_frames, fps=fps, codec="libx264", gop=2)
+    # The master timeline skips two raw frames (the camera ran a little fast): the table names them.
+    k = np.arange(n)
+    named = k + (k >= n // 3) + (k >= 2 * n // 3)
+    features = build_features(["j"], ["j"], {"wrist": (96, 96, 3)}, {})
+    episode = AlignedEpisodeFrames(episode_uuid="long", t=k / fps, state=np.zeros((n, 1), np.float32),
+                                   action=np.zeros((n, 1), np.float32),
+                                   images={"wrist": decode_video(raw_path)[named]}, extras={}, task="sweep")
+    root = write_dataset(tmp_path / "release", "test/long", fps, features, [episode], robot_type="none",
+                         video_codec="libx264").root
+    centres = drift_centres(n)
+    needed = window_frames(centres, n)
+    release = {f: _thumbnail(img) for _, f, img in iter_episode_video_frames(root, "observation.images.wrist", [0])
+               if f in needed}
+
+    def verdicts(table):
+        raw = {i: _thumbnail(img) for i, img in raw_video_frames(raw_path, raw_frames_needed(table, needed)).items()}
+        return [window_drift(release, raw, table, c)[0] for c in centres]
+
+    assert verdicts(named) == ["ok", "ok", "ok"]
+    # LeRobot's own timestamp-based decoding agrees with the table row at the end of the episode too.
+    dataset = load_dataset(root, "test/long")
+    last = np.round(dataset[n - 1]["observation.images.wrist"].numpy().transpose(1, 2, 0) * 255).astype(np.uint8)
+    shown = next(img for _, f, img in iter_episode_video_frames(root, "observation.images.wrist", [0]) if f == n - 1)
+    assert _mad(last, shown) < 1.0
+    # A raw frame lost a minute in, without the table knowing: the start stays right, later samples drift.
+    assert verdicts(named - (k >= n // 4)) == ["ok", "drift", "drift"]

@@ -39,6 +39,9 @@ def test_stats_are_exact_over_the_train_rows_and_replace_meta_stats(tiny_project
     assert stats.train_episode_uuids == split.train and stats.query_hash == split.query_hash
     assert stats.train_episode_indices == [index_of[u] for u in split.train]
     assert stats.heldout_episode_uuids == split.test and stats.replaces_meta_stats
+    info = json.loads((root / "meta/info.json").read_text())
+    assert info["splits"] == {"train": sorted(stats.train_episode_indices),
+                              "test": sorted(index_of[u] for u in split.test)}
     train = [index_of[u] for u in split.train]
     for key in ("observation.state", "action", "demogate.wrench", "demogate.t_event", "demogate.mask_joint_state"):
         episode, values = _raw_rows(root, key)
