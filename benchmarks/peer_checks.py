@@ -14,8 +14,15 @@ reports it, so that peer does not count as clean. Exit code 0 when at least ``--
 
 Warnings are content, not defects, on a clean demogate release (each explained in WARNING_NOTES):
 lerobot-doctor's 65 warnings on the tiny release are 52 "Data Distribution" + 12 "Anomaly Detection"
-messages about constant or rare values in the ``demogate.*`` bookkeeping features, and one about the
-gripper target resting at 1.0.
+messages about constant or rare values in the ``demogate.*`` bookkeeping features (41 on the mask flags
+alone), and one about the gripper target resting at 1.0; the default release adds two on contact-force
+spikes. A warning no note explains is printed as "unexplained" for a person to look at.
+
+Measured on the tiny release (experiment=tiny): lerobot-doctor 0 errors / 65 warnings, robot-data-audit
+0 errors / 4 warnings (idle ratio), robovet 1 error (STATS-303, a documented false positive, so robovet
+does not count as clean). robovet's STATS-302 (per-episode std of constant float32 columns ~1e-5 instead
+of 0: LeRobot's float32 mean-of-squares) was right; demogate.release_stats now writes exact per-episode
+statistics.
 """
 
 from __future__ import annotations
@@ -80,6 +87,9 @@ WARNING_NOTES = [
     ("lerobot-doctor", r"Data Distribution|Anomaly Detection", r"demogate\.age",
      "per-stream sample age: its rare spikes are the frames right after a dropped source sample, "
      "which the stale/repeated masks also flag."),
+    ("lerobot-doctor", r"Data Distribution", r"demogate\.wrench",
+     "force/torque at the tool: contact during insertion gives short spikes far above the free-space "
+     "spread (> 10 std of a signal that is near-constant most of the episode)."),
     ("lerobot-doctor", r"Action Quality|Anomaly Detection", r"action\[7\]",
      "action[7] is the gripper target (closed fraction): it rests at 1.0 while the peg is held."),
     ("robot-data-audit", r"idle_ratio", r".",
