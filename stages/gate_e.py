@@ -219,19 +219,17 @@ def window_qa(dataset, starts: dict[int, int], lengths: dict[int, int], aligned_
             real = ~expected_pad
             centre = t_event[row][offsets.index(0)]
             error = np.abs((t_event[row][real] - centre) - np.asarray(offsets)[real] * period)
-            worst = max(worst, float(error.max()))
-            if error.max() <= 0.5 * period:
-                continue
-            # A gap in the master timeline itself: the frames are right, the clock shows the lost frame.
-            source = aligned_t[ep][requested[real]]
-            # The loader returns event times as float32: equal to the source within its precision.
-            if np.allclose(t_event[row][real], source, rtol=0, atol=1e-5 * max(1.0, float(np.abs(source).max()))):
-                gaps.append({"episode_index": ep, "frame": k,
-                             "span_s": float(source[-1] - source[0]),
-                             "requested_s": float((requested[real][-1] - requested[real][0]) * period)})
-            else:
+            if error.max() > 0.5 * period:
+                # A gap in the master timeline itself: the frames are right, the clock shows the lost frame.
+                source = aligned_t[ep][requested[real]]
+                # The loader returns event times as float32: equal to the source within its precision.
+                if np.allclose(t_event[row][real], source, rtol=0, atol=1e-5 * max(1.0, float(np.abs(source).max()))):
+                    gaps.append({"episode_index": ep, "frame": k, "span_s": float(source[-1] - source[0]),
+                                 "requested_s": float((requested[real][-1] - requested[real][0]) * period)})
+                    continue
                 span_errors.append(f"episode {ep} frame {k}: event times {np.round(t_event[row][real], 4).tolist()} "
                                    f"for offsets {np.asarray(offsets)[real].tolist()} frames")
+            worst = max(worst, float(error.max()))  # over windows not across a master gap
     return WindowQA(span_errors, pad_errors, gaps, worst, count)
 
 
@@ -500,7 +498,7 @@ def gate_e(release_dir: Path, aligned_dir: Path, store_root: Path):
     findings.check("window_event_span", not qa.span_errors,
                    "every sampled window's event times sit at the requested offsets within half a frame"
                    + (f": {qa.span_errors[:3]}" if qa.span_errors else ""),
-                   windows=qa.windows, max_offset_error_s=qa.max_offset_error_s,
+                   windows=qa.windows, max_offset_error_s_outside_master_gaps=qa.max_offset_error_s,
                    windows_across_master_gaps=len(qa.master_gap_windows))
     findings.check("window_pad_flags", not qa.pad_errors,
                    "padding is flagged exactly where a window leaves its episode"

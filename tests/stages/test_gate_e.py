@@ -45,6 +45,11 @@ def test_clean_release_passes_every_gate_e_check(tiny_project):
     assert measured["export_round_trip"]["differences"] == 0 and measured["export_round_trip"]["features"] >= 20
     assert measured["decode_drift"]["compared"] > 0 and measured["window_event_span"]["windows"] > 0
     assert measured["action_hold"]["frames"] > 0
+    half_frame = 0.5 / read_model(tiny_project / "data/release/manifest.json", ReleaseManifest).fps
+    assert measured["window_event_span"]["max_offset_error_s_outside_master_gaps"] < half_frame
+    # Windows excused as crossing a master-timeline gap really span more event time than requested.
+    for window in report["tables"]["windows_across_master_gaps"]:
+        assert window["span_s"] > window["requested_s"] + half_frame
 
 
 def test_gate_e_rejects_a_release_whose_trace_to_raw_is_broken(project_copy):
@@ -68,7 +73,7 @@ def _shift_t_event(values, episode, frame):
     # says when its frames happened.
     values = values.astype(np.float64)
     late = (episode == 0) & (frame >= frame[episode == 0].max() // 2)
-    values[late] += 3 * 0.05
+    values[late] += 3 * 0.05  # the tiny experiment records at 20 fps
     return values
 
 
