@@ -70,6 +70,8 @@ DRIFT_HALF_WINDOW = 7          # frames either side of the start, middle and end
 # Lossy re-encoding moves pixels by a few levels; a wrong frame in a moving scene by far more.
 EXPORT_PIXEL_TOLERANCE = 6.0   # mean |difference| in levels, export vs release frame
 IDENTICAL_NEIGHBOURS = 0.25    # mean |difference| below which two raw frames cannot be told apart
+DECISIVE_FRACTION = 0.1        # of the neighbour difference: the margin a window's best match must win by
+STILL_FRACTION = 0.25          # of the codec noise: neighbour differences below it make a window undecidable
 SENT_ACTION_STREAM = "action.sent"
 OBSERVATION_STREAM = "joint_state"
 
@@ -338,14 +340,20 @@ def raw_frames_needed(named: np.ndarray, frames: set[int]) -> set[int]:
 
 def window_drift(release: dict[int, np.ndarray], raw: dict[int, np.ndarray], named: np.ndarray, centre: int,
                  half_window: int = DRIFT_HALF_WINDOW) -> tuple[str, dict[int, float] | None]:
-    """One sample's verdict: ``("ok" | "drift" | "identical" | "padded" | "undecodable", costs by shift)``.
+    """One sample's verdict and its costs by shift: ``"ok"``, ``"drift"``, or a reason it cannot decide
+    (``"identical"``, ``"indistinct"``, ``"padded"``, ``"undecodable"``).
 
     ``release`` and ``raw`` map frame positions to thumbnails (:func:`_thumbnail`); ``named[k]`` is the
     raw frame the aligned table names for release frame ``k`` (-1: none). The release frames of the
     window are compared with the named raw frames shifted by -1, 0 and +1: the unshifted match must be
-    the best. One lossy frame alone cannot decide this (h264 at a high crf leaves more difference to the
-    right frame than motion leaves between neighbours); a window can, and a dropped or repeated frame
-    shifts every later frame by one.
+    the best by a margin of ``DECISIVE_FRACTION`` of the mean neighbour difference. One lossy frame alone
+    cannot decide this (h264 at a high crf leaves more difference to the right frame than motion leaves
+    between neighbours); a window can, and a dropped or repeated frame shifts every later frame by one.
+    Where neighbours differ by less than ``STILL_FRACTION`` of the codec noise, or neither match wins by
+    that margin, the scene barely moves and the sample is skipped as ``"indistinct"``. Measured on the
+    tiny releases: clean windows win by >= 0.31 of the neighbour difference, a dropped frame loses by
+    >= 0.33; near-still windows (neighbours 0.17-0.34 levels apart under ~2 levels of codec noise) lean
+    up to 0.28 towards the previous frame and are skipped.
     """
     frames = [k for k in range(centre - half_window, centre + half_window + 1)
               if 0 <= k < len(named) and named[k] >= 0 and all(int(named[k]) + d in raw for d in (-1, 0, 1))]
@@ -353,11 +361,24 @@ def window_drift(release: dict[int, np.ndarray], raw: dict[int, np.ndarray], nam
         return "padded", None
     if any(k not in release for k in frames):
         return "undecodable", None
-    motion = max(_mad(raw[int(named[k])], raw[int(named[k]) + d]) for k in frames for d in (-1, 1))
-    if motion <= IDENTICAL_NEIGHBOURS:
+    steps = [_mad(raw[int(named[k])], raw[int(named[k]) + d]) for k in frames for d in (-1, 1)]
+    if max(steps) <= IDENTICAL_NEIGHBOURS:
         return "identical", None
     cost = {d: float(np.mean([_mad(release[k], raw[int(named[k]) + d]) for k in frames])) for d in (-1, 0, 1)}
-    return ("ok" if min(cost, key=cost.get) == 0 else "drift"), cost
+    # Neighbours closer to each other than a fraction of the codec noise (the named match's own cost)
+    # cannot be told apart: skipped P-frame blocks carry the previous frame over and bias a near-still
+    # window towards -1 by about the motion itself.
+    if float(np.mean(steps)) < STILL_FRACTION * cost[0]:
+        return "indistinct", cost
+    # A one-frame shift moves the match by about the motion between neighbours; a difference well below
+    # that is codec noise.
+    decisive = DECISIVE_FRACTION * float(np.mean(steps))
+    shifted = min((-1, 1), key=cost.get)
+    if cost[shifted] - cost[0] > decisive:
+        return "ok", cost
+    if cost[0] - cost[shifted] > decisive:
+        return "drift", cost
+    return "indistinct", cost
 
 
 def decode_drift(root: Path, dataset, index, store: RawStore, aligned_dir: Path, uuid_of: dict[int, str],
@@ -368,7 +389,9 @@ def decode_drift(root: Path, dataset, index, store: RawStore, aligned_dir: Path,
     centres = {ep: drift_centres(n) for ep, n in lengths.items()}
     needed = {ep: window_frames(cs, lengths[ep]) for ep, cs in centres.items()}
     reasons = {"padded": "padded, no raw frame named",
-               "identical": "the named raw frames and their neighbours are identical"}
+               "identical": "the named raw frames and their neighbours are identical",
+               "indistinct": "the scene barely moves: its raw neighbours differ by less than the codec "
+                             "noise lets a match tell apart"}
     for key in dataset.meta.video_keys:
         camera = key[len(IMAGE_PREFIX):]
         release: dict[int, dict[int, np.ndarray]] = {ep: {} for ep in needed}
@@ -386,7 +409,8 @@ def decode_drift(root: Path, dataset, index, store: RawStore, aligned_dir: Path,
                 where = f"{uuid} {camera} frames around {centre}"
                 verdict, cost = window_drift(release[ep], raw, named, centre)
                 if verdict in reasons:
-                    skipped.append(f"{where}: {reasons[verdict]}")
+                    skipped.append(f"{where}: {reasons[verdict]}"
+                                   + (f" (named {cost[0]:.2f}, shifted {min(cost[-1], cost[1]):.2f})" if cost else ""))
                     continue
                 if verdict == "undecodable":
                     drift.append(f"{where}: not decodable from the release video")
