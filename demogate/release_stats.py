@@ -27,11 +27,12 @@ import numpy as np
 from demogate.errors import InputError
 from demogate.io import write_model
 from demogate.lerobot_io import EPISODE_UUID_INDEX_KEY, iter_episode_video_frames
+from schemas.release import TRAIN_STATS_DIR
 from schemas.release_stats import RangeAuditEntry, SplitStats
 from schemas.split import SplitManifest
 
 QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
-STATS_DIR = Path("meta/demogate_stats")
+STATS_DIR = Path(TRAIN_STATS_DIR)  # where the release manifest expects them
 META_STATS = Path("meta/stats.json")
 # The normaliser divides by (std + eps); the audit's |z| uses the same eps so it is the value a policy sees.
 NORM_EPS = 1e-8
