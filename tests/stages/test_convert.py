@@ -332,6 +332,12 @@ def test_a_camera_an_episode_lacks_is_marked_missing_never_filled_from_another_c
     wrist_frame = ds[start + 3]["observation.images.wrist"].numpy()
     assert abs(float(scene_frame.mean()) * 255 - 127) < 3 and scene_frame.std() * 255 < 3  # the flat placeholder
     assert wrist_frame.std() * 255 > 5 and not np.allclose(scene_frame, wrist_frame, atol=0.05)
+    from demogate.release_stats import camera_placeholder_episodes, read_numeric_rows
+
+    episode_of_row, rows = read_numeric_rows(project_copy / "data/release" / manifest.dataset_dir,
+                                             ["demogate.mask_camera_scene"])
+    assert camera_placeholder_episodes(["observation.images.scene", "observation.images.wrist"], episode_of_row,
+                                       rows) == {"observation.images.scene": {index}}  # kept out of image stats
     neighbour = next(e for e in manifest.episodes if e.episode_uuid != uuid)
     real = ds[int(ds.meta.episodes["dataset_from_index"][neighbour.lerobot_index]) + 3]["observation.images.scene"]
     assert real.numpy().std() * 255 > 5  # other episodes keep their real scene frames
