@@ -33,7 +33,7 @@ UNKNOWN_FOR_EVERY_IMPORT = {"operator_id", "outcome", "reset", "authority_transi
 
 
 def hdf5_source(path: Path, **units) -> Hdf5Source:
-    cfg = yaml.safe_load((ROOT / "conf/source/hdf5.yaml").read_text())
+    cfg = yaml.safe_load((ROOT / "conf/source/hdf5.yaml").read_text())["source"]  # a _global_ package file
     cfg["path"] = str(path)
     cfg["units"].update(units)
     return Hdf5Source.model_validate(cfg)
