@@ -237,7 +237,7 @@ def derive_calibration_correction(release_store: ReleaseStore, raw_store: RawSto
         meta_files = {str(p.relative_to(source)) for p in
                       epoch_relink.files_holding(source, f"{epoch_relink.EPISODES_META}/*/*.parquet", set(moved))}
         written = {CALIBRATION_EPOCH_TABLE_FILE} | data_files | meta_files | (
-            {epoch_relink.STATS_FILE} if moved else set())
+            {epoch_relink.STATS_FILE, *epoch_relink.train_stats_files(source)} if moved else set())
         n_linked = 0
         for src in sorted(source.rglob("*")):
             rel = str(src.relative_to(source))
@@ -260,8 +260,8 @@ def derive_calibration_correction(release_store: ReleaseStore, raw_store: RawSto
             (dataset / rel).parent.mkdir(parents=True, exist_ok=True)
             epoch_relink.rewrite_episodes_meta(source / rel, dataset / rel, moved, lengths, feature)
         if moved:
-            epoch_relink.rewrite_stats(source / epoch_relink.STATS_FILE, dataset / epoch_relink.STATS_FILE, dataset,
-                                       len(manifest.episodes))
+            epoch_relink.rewrite_stats(source, dataset, manifest)
+            manifest = epoch_relink.with_stats_hashes(manifest, dataset)
         checks = epoch_relink.dataset_checks(dataset, manifest, source, sorted(data_files | meta_files))
         for c in checks:
             if not c.passed:

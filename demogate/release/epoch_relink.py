@@ -19,10 +19,13 @@ import numpy as np
 
 from demogate import release_manifest as rm
 from demogate.errors import InputError
-from demogate.lerobot_io import load_dataset, read_columns, subset_stats
+from demogate.io import read_model, sha256_file, write_model
+from demogate.lerobot_io import load_dataset, read_columns
+from demogate.release_stats import exact_stats
 from schemas.calibration import CalibrationEpoch, CalibrationRegistry
 from schemas.gates import CheckResult
-from schemas.release import CALIBRATION_EPOCH_KEY, CALIBRATION_EPOCH_TABLE_FILE, ReleaseManifest
+from schemas.release import CALIBRATION_EPOCH_KEY, CALIBRATION_EPOCH_TABLE_FILE, TRAIN_STATS_DIR, ReleaseManifest
+from schemas.release_stats import SplitStats
 
 EPISODES_META = "meta/episodes"
 STATS_FILE = "meta/stats.json"
@@ -129,11 +132,13 @@ def rewrite_data_file(source: Path, target: Path, moved: dict[int, int]) -> None
 
 
 def episode_stats(values: np.ndarray, feature: dict) -> dict[str, np.ndarray]:
-    """LeRobot's per-episode stats of the epoch column, as its writer computes them."""
+    """Per-episode stats of the epoch column as convert stores them: LeRobot's writer computes them, then the
+    statistics the release fits exactly (``demogate.release_stats.exact_stats``) replace LeRobot's float32 ones."""
     from lerobot.datasets.compute_stats import compute_episode_stats
 
-    return compute_episode_stats({CALIBRATION_EPOCH_KEY: values.reshape(-1, 1)},
-                                 {CALIBRATION_EPOCH_KEY: feature})[CALIBRATION_EPOCH_KEY]
+    rows = values.reshape(-1, 1)
+    stats = compute_episode_stats({CALIBRATION_EPOCH_KEY: rows}, {CALIBRATION_EPOCH_KEY: feature})[CALIBRATION_EPOCH_KEY]
+    return {**stats, **exact_stats(rows.astype(np.float64))}
 
 
 def rewrite_episodes_meta(source: Path, target: Path, moved: dict[int, int], lengths: dict[int, int],
@@ -156,17 +161,40 @@ def rewrite_episodes_meta(source: Path, target: Path, moved: dict[int, int], len
     _write_like(table, source, target)
 
 
-def aggregate_epoch_stats(dataset: Path, n_episodes: int) -> dict[str, list]:
-    """``meta/stats.json``'s entry for the epoch column, aggregated by LeRobot from the per-episode stats."""
-    stats = subset_stats(dataset, range(n_episodes))[CALIBRATION_EPOCH_KEY]
-    # subset_stats reads every stat as float; LeRobot writes the frame count as an integer.
-    return {k: np.asarray(v).astype(np.int64 if k == "count" else np.float64).tolist() for k, v in stats.items()}
+def train_epoch_stats(manifest: ReleaseManifest, train_indices: list[int]) -> dict[str, list]:
+    """The epoch column's entry of a train-only stats file: exact statistics over the train episodes' rows."""
+    rows = np.concatenate([np.full(e.n_frames, e.calibration_epoch_index, np.float64)
+                           for e in manifest.episodes if e.lerobot_index in set(train_indices)]).reshape(-1, 1)
+    return {k: (np.asarray(v).astype(np.int64) if k == "count" else np.asarray(v)).tolist()
+            for k, v in exact_stats(rows).items()}
 
 
-def rewrite_stats(source: Path, target: Path, dataset: Path, n_episodes: int) -> None:
-    stats = json.loads(source.read_text())
-    stats[CALIBRATION_EPOCH_KEY] = aggregate_epoch_stats(dataset, n_episodes)
-    target.write_text(json.dumps(stats, indent=4) + "\n")
+def primary_train_indices(dataset: Path) -> list[int]:
+    """The episodes ``meta/stats.json`` was fitted on, as convert declares them in ``info.json`` splits."""
+    return list(json.loads((dataset / "meta/info.json").read_text())["splits"]["train"])
+
+
+def train_stats_files(dataset: Path) -> list[str]:
+    return sorted(str(p.relative_to(dataset)) for p in (dataset / TRAIN_STATS_DIR).glob("*.json"))
+
+
+def rewrite_stats(source: Path, target: Path, manifest: ReleaseManifest) -> None:
+    """``meta/stats.json`` and the per-split train-only stats files with the epoch column refitted."""
+    stats = json.loads((source / STATS_FILE).read_text())
+    stats[CALIBRATION_EPOCH_KEY] = train_epoch_stats(manifest, primary_train_indices(source))
+    (target / STATS_FILE).write_text(json.dumps(stats, indent=4) + "\n")
+    for rel in train_stats_files(source):
+        split = read_model(source / rel, SplitStats)
+        refitted = {**split.stats, CALIBRATION_EPOCH_KEY: train_epoch_stats(manifest, split.train_episode_indices)}
+        write_model(target / rel, split.model_copy(update={"stats": refitted}))
+
+
+def with_stats_hashes(manifest: ReleaseManifest, dataset_dir: Path) -> ReleaseManifest:
+    """The manifest's pointers to the train-only stats files, re-hashed after they were refitted."""
+    splits = {name: s.model_copy(update={"train_stats_sha256": sha256_file(dataset_dir.parent / s.train_stats_file)
+                                         if (dataset_dir.parent / s.train_stats_file).is_file() else None})
+              for name, s in manifest.splits.items()}
+    return manifest.model_copy(update={"splits": splits})
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -212,12 +240,17 @@ def dataset_checks(dataset: Path, manifest: ReleaseManifest, parent_dataset: Pat
             np.full(e.n_frames, e.calibration_epoch_index, np.int64), feature))
         and all(np.allclose(per_episode[e.lerobot_index][k], np.asarray(v).reshape(-1)) for k, v in expected.items())
         for e in manifest.episodes)
-    stored = json.loads((dataset / STATS_FILE).read_text())[CALIBRATION_EPOCH_KEY]
-    aggregate = aggregate_epoch_stats(dataset, len(manifest.episodes))
-    stats_ok = stats_ok and all(np.allclose(stored[k], aggregate[k]) for k in aggregate)
+    fitted = [(STATS_FILE, json.loads((dataset / STATS_FILE).read_text()), primary_train_indices(dataset))]
+    for rel in train_stats_files(dataset):
+        split = json.loads((dataset / rel).read_text())
+        fitted.append((rel, split["stats"], split["train_episode_indices"]))
+    for _, stats, train in fitted:
+        expected = train_epoch_stats(manifest, train)
+        stats_ok = stats_ok and all(np.allclose(stats[CALIBRATION_EPOCH_KEY][k], expected[k]) for k in expected)
     checks.append(_check("epoch_stats", stats_ok, "per-episode stats of the epoch column in meta/episodes are "
-                                                  "LeRobot's for the episode's row; meta/stats.json is their "
-                                                  "LeRobot aggregate", episodes=len(per_episode)))
+                                                  "the release's for the episode's row; meta/stats.json and every "
+                                                  "train-only stats file are exact over their train episodes",
+                         episodes=len(per_episode), stats_files=len(fitted)))
     same = True
     for rel in rewritten:
         new, old = pq.read_table(dataset / rel), pq.read_table(parent_dataset / rel)

@@ -130,19 +130,18 @@ def test_every_manifest_field_is_signed_by_a_role(tiny_project):
     odd = {**manifest, "episodes": [{**e, "operator_mood": "calm"} for e in manifest["episodes"]]}
     assert unassigned(odd) == ["episodes[].operator_mood"]
 
-    # The two fields on their way in: skipped while absent, signed by their owners once present.
-    assert all(sec.present(manifest) == (name not in ("features.safety_events", "episodes.cameras"))
-               for role in ROLE_SECTIONS.values() for name, sec in role.items())
-    landed = {**manifest, "features": {**manifest["features"], "demogate.safety_event": {"dtype": "int64"}},
-              "episodes": [{**e, "missing_cameras": ["wrist"] if i == 0 else []}
-                           for i, e in enumerate(manifest["episodes"])]}
-    assert unassigned(landed) == []
-    signs = {role: set(section_hashes(landed, role)) - set(section_hashes(manifest, role)) for role in ROLES}
+    # Every section is present in a current manifest, and a section the manifest lacks is skipped, not failed.
+    assert all(sec.present(manifest) for role in ROLE_SECTIONS.values() for sec in role.values())
+    older = {k: v for k, v in manifest.items() if k != "features"} | {"features": {
+        k: v for k, v in manifest["features"].items() if k != "demogate.safety_event"}}
+    older["episodes"] = [{k: v for k, v in e.items() if k != "missing_cameras"} for e in manifest["episodes"]]
+    assert unassigned(older) == []
+    signs = {role: set(section_hashes(manifest, role)) - set(section_hashes(older, role)) for role in ROLES}
     assert signs == {"robot_owner": {"features.safety_events"}, "perception_owner": {"episodes.cameras"},
                      "ml_owner": set(), "cell_safety_owner": {"features.safety_events"}}
-    # The sections already signed keep their hashes: the new fields do not leak into them.
+    # The other sections keep their hashes: those two fields do not leak into them.
     for role in ROLES:
-        before, after = section_hashes(manifest, role), section_hashes(landed, role)
+        before, after = section_hashes(older, role), section_hashes(manifest, role)
         assert {k: after[k] for k in before} == before
 
 
@@ -443,8 +442,16 @@ def test_derive_calibration_correction_leaves_the_parent_untouched(project_copy,
         values = set(columns[CALIBRATION_EPOCH_KEY].reshape(-1)[columns["episode_index"].reshape(-1)
                                                                 == e.lerobot_index].tolist())
         assert values == {new_row if e.episode_uuid == one else parent_rows[e.episode_uuid]}
+    # meta/stats.json is train-only: refitted exactly over the primary split's train episodes, the moved one
+    # counted at its new row if it trains.
     stats = json.loads((split_dir / "dataset/meta/stats.json").read_text())[CALIBRATION_EPOCH_KEY]
-    assert stats["max"] == [float(new_row)] and stats["count"] == [sum(e.n_frames for e in split.episodes)]
+    train = set(json.loads((split_dir / "dataset/meta/info.json").read_text())["splits"]["train"])
+    rows = np.concatenate([np.full(e.n_frames, e.calibration_epoch_index, float) for e in split.episodes
+                           if e.lerobot_index in train])
+    assert stats["max"] == [rows.max()] and stats["count"] == [len(rows)] and np.isclose(stats["mean"][0], rows.mean())
+    assert (one in {e.episode_uuid for e in split.episodes if e.lerobot_index in train}) == (rows.max() == new_row)
+    for name, entry in split.splits.items():  # the manifest points at the refitted per-split files
+        assert entry.train_stats_sha256 == sha256_file(split_dir / entry.train_stats_file)
     written = {f.removeprefix("dataset/") for f in record.files_written if f.startswith("dataset/")}
     assert {"meta/stats.json", "meta/demogate_calibration_epochs.json"} <= written
     assert any(f.startswith("data/") for f in written) and any(f.startswith("meta/episodes/") for f in written)
