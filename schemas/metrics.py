@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import Field
 
-from schemas.common import StrictModel
+from schemas.common import StrictModel, TaskFailure
 
 
 class TrainMetrics(StrictModel):
@@ -27,7 +27,53 @@ class OfflineMetrics(StrictModel):
     gripper_l1: float
 
 
+
+class ClosedLoopTrial(StrictModel):
+    """One policy rollout in MuJoCo, scored by the task card's evaluator."""
+
+    condition: str
+    trial: int
+    seed: int
+    object_instance: str
+    scene_id: str
+    initial_state_bin: int
+    success: bool
+    assisted: bool = Field(description="a scripted human took over before the end (an intervention)")
+    failure: TaskFailure | None = Field(description="None exactly when success")
+    duration_s: float
+    peg_depth_mm: float
+    lateral_error_mm: float
+    tilt_deg: float
+    max_contact_force_n: float
+    grasped: bool
+    disallowed_contacts: list[str] = Field(description="contact pairs seen that the task card does not allow")
+    policy_queries: int = Field(description="forward passes of the policy (one per executed chunk when blocking)")
+    proposals: int = Field(description="commands the policy proposed to the safety projection")
+    projected: int = Field(description="proposals the safety projection changed (any rejection code)")
+    rejection_codes: dict[str, int]
+
+
+class ClosedLoopCondition(StrictModel):
+    condition: str
+    policy_split: str = Field(description="the split question whose checkpoint ran")
+    object_instances: list[str]
+    scene_ids: list[str]
+    trials: int
+    success_unassisted: int
+    success_assisted: int
+    success_rate_unassisted: float
+    failures: dict[TaskFailure, int] = Field(description="every failure mode, zero included")
+    projected_fraction: float
+
+
+class ClosedLoopMetrics(StrictModel):
+    execution: Literal["blocking", "temporal_ensemble"]
+    max_duration_s: float
+    conditions: dict[str, ClosedLoopCondition]
+
+
 class EvalMetrics(StrictModel):
-    schema_version: Literal["demogate.eval_metrics/1"] = "demogate.eval_metrics/1"
+    schema_version: Literal["demogate.eval_metrics/2"] = "demogate.eval_metrics/2"
     release_version: str
     offline: dict[str, OfflineMetrics]
+    closed_loop: ClosedLoopMetrics | None = None
