@@ -82,14 +82,16 @@ stages:
     metrics: [{summaries/gate_e.json: {cache: false}}]
   train:
     cmd: python -m stages.train
-    deps: [stages/train.py, demogate/policy.py, demogate/release_stats.py, schemas, data/release, data/splits, reports/gates/gate_e.json]
+    deps: [stages/train.py, demogate/policy.py, demogate/training_targets.py, demogate/release_stats.py, schemas,
+           data/release, data/splits, reports/gates/gate_e.json]
     params: [train]
     outs: [models/act]
     metrics: [{metrics/train.json: {cache: false}}]
-    plots: [{plots/train_loss.csv: {cache: false, x: step, y: loss}}]
+    plots: [{plots/train_loss: {cache: false, x: step, y: loss}}]  # one curve per split question
   evaluate:
     cmd: python -m stages.evaluate
-    deps: [stages/evaluate.py, demogate/policy.py, demogate/sim, schemas, models/act, data/release, data/splits]
+    deps: [stages/evaluate.py, demogate/policy.py, demogate/training_targets.py, demogate/sim, schemas, models/act,
+           data/release, data/splits]
     params: [robot, evaluate]
     outs: [{reports/evaluate.json: {cache: false}}]
     metrics: [{metrics/evaluate.json: {cache: false}}]

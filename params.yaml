@@ -417,8 +417,13 @@ convert:
   video_codec: libx264
   release_store: releases
 train:
-  split: split_in_domain
-  steps: 600
+  splits:
+  - split_in_domain
+  - split_new_object
+  - split_new_operator
+  - split_new_scene
+  - split_new_epoch
+  steps: 120
   batch_size: 8
   lr: 0.0001
   chunk_size: 10
@@ -430,10 +435,27 @@ train:
   dim_feedforward: 512
   vision_backbone: resnet18
   seed: 1
-  log_every: 50
+  log_every: 20
+  targets:
+    authority:
+    - HUMAN_DEMO
+    - HUMAN_CORRECTION
+    action_stream: action.sent
+    observation_streams:
+    - joint_state
+    - gripper_state
+    - camera.scene
+    excluded_masks:
+    - pad
+    - missing
+    - stale
 evaluate:
   splits:
   - split_in_domain
+  - split_new_object
+  - split_new_operator
+  - split_new_scene
+  - split_new_epoch
   max_frames_per_episode: 400
 report:
   title: demogate release report

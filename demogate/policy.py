@@ -21,6 +21,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from demogate.lerobot_io import ACTION_KEY, IMAGE_PREFIX, STATE_KEY, load_dataset, read_columns
+from demogate.training_targets import AUTHORITY_KEY, MaskedTargets, TargetSelection, mask_key, training_rows
 
 log = logging.getLogger(__name__)
 
@@ -58,6 +59,8 @@ class ACTTrainConfig(BaseModel):
     num_workers: int = Field(default=0, ge=0)
     log_every: int = Field(default=10, ge=1)
     device: str = "cpu"
+    # None: every row is a target and a sample (a dataset without demogate's authority and mask columns).
+    targets: TargetSelection | None = None
 
 
 @dataclass
@@ -73,6 +76,7 @@ class TrainResult:
     n_train_episodes: int
     n_train_frames: int
     stats_source: dict[str, str] = field(default_factory=dict)  # feature -> "override" | "meta"
+    rows: dict[str, Any] = field(default_factory=dict)  # TrainingRows.summary(): what targets/samples were masked
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -215,14 +219,18 @@ def train_act(
     # ACT's loss reads batch["action"] as (B, chunk, A) plus "action_is_pad" for windows past the end.
     delta_timestamps = {ACTION_KEY: [i / meta.fps for i in act_cfg.action_delta_indices]}
     dataset = load_dataset(dataset_root, repo_id, delta_timestamps=delta_timestamps, episodes=train_eps)
-    sampler = EpisodeAwareSampler(
-        meta.episodes["dataset_from_index"],
-        meta.episodes["dataset_to_index"],
-        episode_indices_to_use=dataset.episodes,
-        shuffle=True,
-        seed=cfg.seed,
-        absolute_to_relative_idx=dataset.absolute_to_relative_idx,
-    )
+    rows_summary: dict[str, Any] = {}
+    if cfg.targets is None:
+        sampler = EpisodeAwareSampler(
+            meta.episodes["dataset_from_index"],
+            meta.episodes["dataset_to_index"],
+            episode_indices_to_use=dataset.episodes,
+            shuffle=True,
+            seed=cfg.seed,
+            absolute_to_relative_idx=dataset.absolute_to_relative_idx,
+        )
+    else:
+        dataset, sampler, rows_summary = _authority_aware(dataset, probe, cfg, act_cfg.chunk_size)
     loader = torch.utils.data.DataLoader(
         dataset,
         batch_size=cfg.batch_size,
@@ -278,6 +286,7 @@ def train_act(
         "config": cfg.model_dump(),
         "image_keys": image_keys,
         "stats_source": stats_source,
+        "rows": rows_summary,
     }
     (out_dir / TRAIN_MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
 
@@ -293,7 +302,39 @@ def train_act(
         n_train_episodes=len(train_eps),
         n_train_frames=len(dataset),
         stats_source=stats_source,
+        rows=rows_summary,
     )
+
+
+def release_rows(full, selection: TargetSelection, positions: np.ndarray | None = None):
+    """:func:`training_rows` over a demogate release: ``full`` is the dataset with every episode, and the
+    result is indexed by the absolute ``index`` column (or by ``positions`` into it, for a subset)."""
+    streams = [selection.action_stream, *selection.observation_streams]
+    if missing := [k for k in [AUTHORITY_KEY, *map(mask_key, streams)] if k not in full.meta.features]:
+        raise ValueError(f"train.targets needs release columns {missing}, which the dataset lacks")
+    cols = read_columns(full, ["index", AUTHORITY_KEY, *map(mask_key, streams)])
+    at = np.argsort(cols["index"].reshape(-1))
+    if positions is not None:
+        at = at[positions]
+    return training_rows(cols[AUTHORITY_KEY][at], {s: cols[mask_key(s)][at] for s in streams}, selection=selection)
+
+
+def _authority_aware(dataset, full, cfg: ACTTrainConfig, chunk_size: int):
+    """Wrap ``dataset`` so non-target actions are padded, and sample only rows with real observations.
+
+    ``full`` is the same release with every episode, so a chunk's absolute row index can be looked up.
+    """
+    import torch
+
+    every_row = release_rows(full, cfg.targets)
+    train_index = read_columns(dataset, ["index"])["index"].reshape(-1)  # in the train view's own order
+    allowed = np.flatnonzero(every_row.sample[train_index])
+    if len(allowed) == 0:
+        raise ValueError("train.targets leaves no training sample: every row is masked")
+    train_rows = release_rows(full, cfg.targets, positions=train_index)  # what this checkpoint saw
+    sampler = torch.utils.data.SubsetRandomSampler(allowed.tolist(),
+                                                   generator=torch.Generator().manual_seed(cfg.seed))
+    return MaskedTargets(dataset, every_row.target, chunk_size), sampler, train_rows.summary()
 
 
 def load_policy(out_dir: str | Path, device: str | None = None) -> LoadedPolicy:
@@ -327,6 +368,7 @@ def predict_actions(
     mode: Literal["chunk_first", "select_action"] = "chunk_first",
     batch_size: int = 32,
     max_frames_per_episode: int | None = None,
+    targets: TargetSelection | None = None,
 ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     """Run the policy offline on recorded frames: ``{episode_index: (pred (F, A), target (F, A))}``.
 
@@ -335,10 +377,14 @@ def predict_actions(
     held-out data and frames can be batched. ``mode="select_action"`` replays the deployed behaviour:
     ``policy.reset()`` per episode, then ``select_action`` frame by frame, which re-plans only every
     ``n_action_steps`` frames and executes the queued chunk open-loop in between.
-    ``target`` is the recorded (sent) action, un-normalised, in the dataset's units.
+    ``target`` is the recorded (sent) action, un-normalised, in the dataset's units. With ``targets``, only
+    rows that selection would train on are scored (a policy proposal or a stale observation is no test of
+    imitation); ``max_frames_per_episode`` then counts those rows.
     """
     import torch
 
+    if targets is not None and mode == "select_action":
+        raise ValueError("select_action replays consecutive frames; it cannot skip the rows targets masks")
     loaded = load_policy(policy_dir)
     policy, pre, post = loaded.policy, loaded.preprocessor, loaded.postprocessor
     obs_keys = loaded.input_keys
@@ -346,13 +392,20 @@ def predict_actions(
     if not episodes:
         return {}
     dataset = load_dataset(dataset_root, repo_id, episodes=episodes)
-    ep_col = read_columns(dataset, ["episode_index"])["episode_index"].reshape(-1)
+    view = read_columns(dataset, ["episode_index", "index"])
+    ep_col = view["episode_index"].reshape(-1)
+    if targets is not None:
+        scored = release_rows(load_dataset(dataset_root, repo_id), targets).sample[view["index"].reshape(-1)]
+    else:
+        scored = np.ones(len(ep_col), bool)
     results: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     with torch.no_grad():
         for ep in episodes:
-            rows = np.flatnonzero(ep_col == ep)
+            rows = np.flatnonzero((ep_col == ep) & scored)
             if max_frames_per_episode is not None:
                 rows = rows[:max_frames_per_episode]
+            if len(rows) == 0:  # nothing in this episode is a target: it scores nothing, rather than zero
+                continue
             subset = torch.utils.data.Subset(dataset, rows.tolist())
             preds: list[np.ndarray] = []
             targets: list[np.ndarray] = []

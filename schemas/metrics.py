@@ -9,13 +9,22 @@ from pydantic import Field
 from schemas.common import StrictModel, TaskFailure
 
 
-class TrainMetrics(StrictModel):
-    schema_version: Literal["demogate.train_metrics/1"] = "demogate.train_metrics/1"
-    release_version: str
-    steps: int
+class SplitTrainMetrics(StrictModel):
     final_loss: float
     steps_per_s: float
     train_episodes: int
+    train_frames: int
+    sample_rows: int = Field(description="train rows whose observation is real and whose action is a target")
+    target_rows: int = Field(description="train rows whose sent action is imitated (authority and masks)")
+    target_excluded: dict[str, int] = Field(description="reason -> train rows whose action is masked")
+    sample_excluded: dict[str, int] = Field(description="reason -> train rows never used as an input")
+
+
+class TrainMetrics(StrictModel):
+    schema_version: Literal["demogate.train_metrics/2"] = "demogate.train_metrics/2"
+    release_version: str
+    steps: int = Field(description="optimiser steps per checkpoint")
+    splits: dict[str, SplitTrainMetrics] = Field(description="one checkpoint per split question")
 
 
 class OfflineMetrics(StrictModel):

@@ -1,7 +1,8 @@
-"""evaluate: offline metrics of the trained policy on every held-out split manifest.
+"""evaluate: each split question's checkpoint on that question's held-out manifest.
 
 Position and rotation errors are measured where they matter, at the TCP: predicted
-and recorded sent joint targets both go through the robot's forward kinematics.
+and recorded sent joint targets both go through the robot's forward kinematics. Only
+rows the checkpoint's own target selection would imitate are scored.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pydantic import Field
 from demogate.errors import InputError
 from demogate.io import read_model, write_json, write_model
 from demogate.policy import predict_actions
+from demogate.training_targets import TargetSelection
 from demogate.sim.kinematics import ForwardKinematics
 from demogate.stage import atomic_outputs, load_params, progress, read_not_applicable, run_stage
 from schemas.common import StageNotApplicable, StrictModel
@@ -48,6 +50,8 @@ def rotation_deg(q_pred: np.ndarray, q_true: np.ndarray) -> np.ndarray:
 
 
 def offline_metrics(name: str, preds: dict, fk: ForwardKinematics) -> OfflineMetrics:
+    if not preds:
+        raise ValueError(f"{name}: no held-out row is a target, so nothing can be scored")
     pos_err, rot_err, grip_err, frames = [], [], [], 0
     for pred, target in preds.values():
         p_pos, p_quat = fk.tcp_pose(pred[:, :-1].astype(np.float64))
@@ -62,34 +66,50 @@ def offline_metrics(name: str, preds: dict, fk: ForwardKinematics) -> OfflineMet
                           gripper_l1=float(np.mean(np.concatenate(grip_err))))
 
 
-def evaluate(params: EvaluateParams) -> tuple[EvalMetrics, dict]:
-    manifest = read_model(RELEASE / "manifest.json", ReleaseManifest)
-    trained_file = MODEL / TRAINED_ON
+def read_checkpoint(name: str, manifest: ReleaseManifest, split: SplitManifest) -> tuple[Path, dict]:
+    """The question's checkpoint, refused unless it was trained on this release, split and query."""
+    checkpoint = MODEL / name
+    trained_file = checkpoint / TRAINED_ON
     if not trained_file.is_file():
-        raise InputError(trained_file, "checkpoint does not say which release it was trained on")
+        raise InputError(trained_file, f"no checkpoint for split {name!r}, or it does not say which release it "
+                                       "was trained on (train.splits must list every evaluate.splits entry)")
     trained = json.loads(trained_file.read_text())
     if trained["release_version"] != manifest.version:
         raise InputError(trained_file, f"checkpoint trained on release {trained['release_version']}, "
                                        f"evaluating release {manifest.version}", field="release_version")
+    for key, want in (("split", name), ("split_query_hash", split.query_hash)):
+        if trained.get(key) != want:
+            raise InputError(trained_file, f"checkpoint {key} is {trained.get(key)!r}, the split's is {want!r}",
+                             field=key)
+    if overlap := set(split.test) & set(trained["train_episodes"]):
+        raise InputError(trained_file, f"{len(overlap)} of split {name!r}'s test episodes were trained on",
+                         field="train_episodes")
+    return checkpoint, trained
+
+
+def evaluate(params: EvaluateParams) -> tuple[EvalMetrics, dict]:
+    manifest = read_model(RELEASE / "manifest.json", ReleaseManifest)
     by_uuid = {e.episode_uuid: e.lerobot_index for e in manifest.episodes}
     fk = ForwardKinematics(params.robot.name)
-    results, detail = {}, {}
-    for i, name in enumerate(params.evaluate.splits):
+    splits = {}
+    for name in params.evaluate.splits:  # every refusal before the first forward pass
         split_file = SPLITS / f"{name}.json"
         if not split_file.is_file():
             raise InputError(split_file, f"split {name!r} not found", field="evaluate.splits")
         split = read_model(split_file, SplitManifest)
         if manifest.split_query_hash(name) != split.query_hash:
             raise InputError(split_file, "split differs from the one frozen in the release", field="query_hash")
-        overlap = set(split.test) & set(trained["train_episodes"])
-        if overlap:
-            raise InputError(split_file, f"{len(overlap)} test episodes were trained on", field="test")
-        indices = sorted(by_uuid[u] for u in split.test)
-        preds = predict_actions(MODEL, RELEASE / manifest.dataset_dir, manifest.repo_id, indices,
-                                max_frames_per_episode=params.evaluate.max_frames_per_episode)
+        splits[name] = (split, *read_checkpoint(name, manifest, split))
+    results, detail = {}, {}
+    for i, (name, (split, checkpoint, trained)) in enumerate(splits.items()):
+        targets = trained["config"].get("targets")
+        preds = predict_actions(checkpoint, RELEASE / manifest.dataset_dir, manifest.repo_id,
+                                sorted(by_uuid[u] for u in split.test),
+                                max_frames_per_episode=params.evaluate.max_frames_per_episode,
+                                targets=TargetSelection(**targets) if targets else None)
         results[name] = offline_metrics(name, preds, fk)
-        detail[name] = {"episodes": split.test, **results[name].model_dump()}
-        progress("evaluate", i + 1, len(params.evaluate.splits), name)
+        detail[name] = {"episodes": split.test, "checkpoint": str(checkpoint), **results[name].model_dump()}
+        progress("evaluate", i + 1, len(splits), f"offline {name}")
     return EvalMetrics(release_version=manifest.version, offline=results), detail
 
 

@@ -1,2 +1,2 @@
-splits: [split_in_domain]
+splits: ${train.splits}  # each question's own checkpoint on its own held-out manifest
 max_frames_per_episode: 400
