@@ -95,7 +95,8 @@ stages:
     metrics: [{metrics/evaluate.json: {cache: false}}]
   report:
     cmd: python -m stages.report
-    deps: [stages/report.py, demogate/corruption_table.py, schemas, data/release, data/release_lineage.json, data/calibration, data/splits,
+    deps: [stages/report.py, demogate/report_plots.py, demogate/corruption_table.py, schemas, data/release,
+           data/release_lineage.json, data/calibration, data/splits, data/aligned, data/raw_store,
            reports/coverage.json,
            reports/gates/gate_a.json, reports/gates/gate_b.json, reports/gates/gate_c.json, reports/gates/gate_d.json,
            reports/gates/gate_e.json, metrics/train.json, metrics/evaluate.json]

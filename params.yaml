@@ -437,6 +437,7 @@ evaluate:
   max_frames_per_episode: 400
 report:
   title: demogate release report
+  timeline_episodes: all
 source:
   kind: capture_sim
   path: data/capture

@@ -13,6 +13,28 @@ find_python() {
   return 1
 }
 
+# The report test screenshots report.html in headless Chromium. Chromium is a system package, not part of the
+# venv, so it is checked on every run (a file test, cheap) and installed only where it is missing.
+ensure_chromium() {
+  [ -x /usr/bin/chromium ] && return 0
+  local sudo=""
+  if [ "$(id -u)" -ne 0 ]; then
+    if command -v sudo >/dev/null 2>&1 && sudo -n true 2>/dev/null; then
+      sudo="sudo -n"
+    else
+      echo "setup: /usr/bin/chromium is missing and this user can neither apt-get (not root) nor sudo;" \
+           "install Debian's chromium package (apt-get install chromium) or the report screenshot test fails" >&2
+      return 0
+    fi
+  fi
+  echo "setup: installing Debian's chromium (headless report test)" >&2
+  $sudo env DEBIAN_FRONTEND=noninteractive apt-get update -qq \
+    && $sudo env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium >/dev/null \
+    || { echo "setup: apt-get could not install chromium (see above)" >&2; exit 1; }
+  [ -x /usr/bin/chromium ] || { echo "setup: chromium install finished but /usr/bin/chromium is absent" >&2; exit 1; }
+}
+ensure_chromium
+
 stamp=".venv/.demogate-lock-sha256"
 want=$(sha256sum requirements.lock pyproject.toml | sha256sum | cut -d' ' -f1)
 if [ -x .venv/bin/python ] && [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then

@@ -1,27 +1,40 @@
 """report: the human-readable release report (Markdown and HTML), one per release.
 
 It prints the dataset version and lineage, the pinned versions of the stack, the
-calibration epochs and probes, every gate's checks and per-episode verdicts with
-reasons, the split manifests and the training/evaluation figures.
+calibration epochs and probes with a drift plot per camera, every gate's checks and
+per-episode verdicts with reasons, one timeline figure per aligned episode (released or
+not), the split manifests and coverage, and the training/evaluation figures. Figures are
+PNG files under ``reports/release/figures/`` (linked from the Markdown) and inline
+``data:`` images in the HTML, so the HTML file stands alone.
 """
 
 from __future__ import annotations
 
+import base64
 import html
 import importlib.metadata
 import json
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
+from pydantic import Field
+
+from demogate import report_plots
 from demogate.corruption_table import DETECTIONS
-from demogate.io import read_model, write_json
-from demogate.stage import atomic_outputs, load_params, read_not_applicable, run_stage
+from demogate.io import read_model, read_table, write_json
+from demogate.rawstore import RawStore
+from demogate.stage import atomic_outputs, load_params, progress, read_not_applicable, run_stage
+from schemas.aligned import AlignedIndex
 from schemas.calibration import CalibrationRegistry
-from schemas.common import NOT_APPLICABLE_FILE, StageNotApplicable, StrictModel
+from schemas.common import NOT_APPLICABLE_FILE, VERDICT_ORDER, StageNotApplicable, StrictModel, TaskFailure
 from schemas.gates import GateReport
 from schemas.metrics import EvalMetrics, TrainMetrics
 from schemas.release import ReleaseLineage, ReleaseManifest
 from schemas.split import Coverage, SplitManifest
 
+RAW_STORE = Path("data/raw_store")
+ALIGNED = Path("data/aligned")
 RELEASE = Path("data/release/manifest.json")
 LINEAGE = Path("data/release_lineage.json")
 REGISTRY = Path("data/calibration/registry.json")
@@ -32,6 +45,7 @@ TRAIN = Path("metrics/train.json")
 EVAL = Path("metrics/evaluate.json")
 OUT = Path("reports/release")
 SUMMARY = Path("summaries/report.json")
+FIGURES = "figures"  # under OUT
 
 PINNED = ("lerobot", "torch", "mujoco", "mink", "pycolmap", "opencv-python-headless", "av", "dvc", "hydra-core",
           "pydantic", "pyarrow", "numpy")
@@ -39,6 +53,25 @@ PINNED = ("lerobot", "torch", "mujoco", "mink", "pycolmap", "opencv-python-headl
 
 class ReportConfig(StrictModel):
     title: str
+    timeline_episodes: int | Literal["all"] = Field(
+        "all", description="how many episode timelines to draw: non-pass and released episodes first, then the "
+                           "rest, in aligned order; 'all' draws every aligned episode")
+
+
+@dataclass(frozen=True)
+class ReportFigure:
+    caption: str
+    file: str = field(metadata={"doc": "path under reports/release, linked from the Markdown"})
+    png: bytes
+
+
+@dataclass(frozen=True)
+class MarkedTable:
+    """A table some of whose rows must stand out (e.g. empty coverage cells: the next collection plan)."""
+
+    rows: list[list[str]]
+    marked: frozenset[int] = field(metadata={"doc": "indices into rows (0 is the header, never marked)"})
+    legend: str
 
 
 class ReportParams(StrictModel):
@@ -157,13 +190,99 @@ def not_applicable_section(skipped: list[StageNotApplicable], gates: list[GateRe
     return ("Not applicable", rows)
 
 
-def coverage_section(cover: Coverage) -> tuple[str, list[list[str]]]:
+def coverage_section(cover: Coverage) -> tuple[str, MarkedTable]:
     empty = cover.empty_cells
+    rows = [[*cover.dimensions, "collected", "admitted"]]
+    rows += [[short_epoch(c.values[d]) if d == "calibration_epoch" else c.values[d] for d in cover.dimensions]
+             + [str(c.collected) if c.collected else "0 (empty)", str(c.admitted)] for c in cover.cells]
+    marked = frozenset(i + 1 for i, c in enumerate(cover.cells) if c.collected == 0)
     return (f"Coverage: {len(empty)} of {len(cover.cells)} cells empty "
             f"({' x '.join(f'{len(cover.values[d])} {d}' for d in cover.dimensions)}; the next collection plan)",
-            [[*cover.dimensions, "collected", "admitted"]] +
-            [[short_epoch(c.values[d]) if d == "calibration_epoch" else c.values[d] for d in cover.dimensions]
-             + [str(c.collected), str(c.admitted)] for c in cover.cells])
+            MarkedTable(rows, marked, "highlighted rows: cells nobody collected"))
+
+
+def episode_verdicts(gates: list[GateReport]) -> dict[str, tuple[str, list[str]]]:
+    """uuid -> (worst verdict over the gates, reasons as gate:code)."""
+    out = {}
+    for uuid in dict.fromkeys(v.episode_uuid for g in gates for v in g.episodes):
+        per_gate = [(g.gate, g.verdict_of(uuid)) for g in gates]
+        worst = max((v.verdict for _, v in per_gate if v), key=VERDICT_ORDER.index)
+        out[uuid] = (worst.value, [f"{gate}:{r.code}" for gate, v in per_gate if v for r in v.reasons])
+    return out
+
+
+def timeline_order(uuids: list[str], verdicts: dict[str, tuple[str, list[str]]], released: set[str],
+                   cap: int | Literal["all"]) -> list[str]:
+    """Which episodes get a timeline: with a cap, non-pass episodes first (they are what a reviewer opens the
+    report for), then released ones, then the rest, each group in aligned order."""
+    def rank(uuid):
+        verdict = verdicts.get(uuid, ("unknown", []))[0]
+        return 0 if verdict != "pass" else 1 if uuid in released else 2
+    ordered = sorted(uuids, key=rank)
+    return ordered if cap == "all" else ordered[:cap]
+
+
+def timeline_section(store: RawStore, records: dict, verdicts: dict[str, tuple[str, list[str]]],
+                     released: set[str], cap: int | Literal["all"]) -> list[tuple]:
+    index = read_model(ALIGNED / "index.json", AlignedIndex)
+    by_uuid = {e.episode_uuid: e for e in index.episodes}
+    chosen = timeline_order(list(by_uuid), verdicts, released, cap)
+    figures = []
+    for i, uuid in enumerate(chosen):
+        progress("report", i + 1, len(chosen), f"timeline {uuid[:8]}")
+        entry, record = by_uuid[uuid], records[uuid]
+        verdict, reasons = verdicts.get(uuid, ("not assessed", []))
+        who = " / ".join(str(x) for x in (record.operator_id, record.scene_id, record.object_instance)
+                         if x is not None)
+        title = (f"{uuid[:8]}  {who}  —  {'released' if uuid in released else 'not released'}, {verdict}"
+                 + (f": {'; '.join(reasons)}" if reasons else ""))
+        file = ALIGNED / "episodes" / entry.file
+        data = report_plots.episode_timeline(read_table(file), entry, record, title, file)
+        figures.append(ReportFigure(title, f"{FIGURES}/timeline_{uuid}.png",
+                                    report_plots.png_bytes(report_plots.timeline_figure(data))))
+    left_out = len(by_uuid) - len(chosen)
+    heading = (f"Episode timelines ({len(chosen)} of {len(by_uuid)} aligned episodes"
+               + (f"; report.timeline_episodes={cap} leaves {left_out} out" if left_out else "") + ")")
+    sections = [(heading, figures or "No episode was aligned.")]
+    if index.unaligned:
+        sections.append(("Episodes without a timeline", [["episode", "code", "detail"]] +
+                         [[u.episode_uuid[:8], u.code, u.detail] for u in index.unaligned]))
+    return sections
+
+
+def drift_sections(registry: CalibrationRegistry, records: dict) -> list[tuple]:
+    if not registry.probes:
+        return [("Calibration drift trends", "No drift probe was recorded for these blocks "
+                                             "(uncalibrated or imported): no trend can be drawn.")]
+    rows = [["block", "camera", "epoch", "probes open .. close (min)", "translation (mm/min)", "rotation (deg/min)",
+             "limit crossed (min)", "quarantined episodes"]]
+    rows += [[d.block_id, d.camera, d.epoch_id, f"{d.t_open / 60:.2f} .. {d.t_close / 60:.2f}",
+              _num(d.translation_rate_mm_per_min, ".4f"), _num(d.rotation_rate_deg_per_min, ".5f"),
+              "not crossed" if d.t_threshold_crossing is None else f"{d.t_threshold_crossing / 60:.2f}",
+              ", ".join(u[:8] for u in d.quarantined_episodes) or "none"] for d in registry.drift]
+    starts = {uuid: r.t_start for uuid, r in records.items()}
+    figures = [ReportFigure(f"camera.{series.camera}: probe residual and camera motion against the epoch, with the "
+                            "threshold, the linear trend's crossing and the episodes on the same time axis",
+                            f"{FIGURES}/drift_{series.camera}.png",
+                            report_plots.png_bytes(report_plots.drift_figure(series)))
+               for series in report_plots.drift_series(registry, starts)]
+    return [("Calibration drift trends", rows), ("Calibration drift plots", figures)]
+
+
+def closed_loop_section(evaluation: EvalMetrics) -> tuple:
+    closed = evaluation.closed_loop
+    if closed is None:
+        return ("Closed-loop evaluation", "not run: metrics/evaluate.json has no closed-loop results for this "
+                                          "release.")
+    failures = list(TaskFailure)
+    rows = [["condition", "policy split", "objects", "scenes", "trials", "unassisted success", "assisted success",
+             "unassisted success rate", "projected fraction", *(f"failure {f.value}" for f in failures)]]
+    rows += [[name, c.policy_split, ", ".join(c.object_instances), ", ".join(c.scene_ids), str(c.trials),
+              str(c.success_unassisted), str(c.success_assisted), f"{c.success_rate_unassisted:.3f}",
+              f"{c.projected_fraction:.4f}", *(str(c.failures.get(f, 0)) for f in failures)]
+             for name, c in closed.conditions.items()]
+    return (f"Closed-loop evaluation ({closed.execution} execution, at most {closed.max_duration_s:g} s per trial; "
+            "failure taxonomy per condition)", rows)
 
 
 def short_epoch(value: str) -> str:
@@ -171,10 +290,13 @@ def short_epoch(value: str) -> str:
     return "|".join(sorted({part.split("@", 1)[-1] for part in value.split("|")}))
 
 
-def build_sections(title: str) -> list[tuple[str, list[list[str]] | str]]:
-    """Sections as (heading, table rows with a header row, or text); rendered to both formats."""
+def build_sections(cfg: ReportConfig) -> list[tuple]:
+    """Sections as (heading, body); a body is text, table rows with a header row, a :class:`MarkedTable` or a
+    list of :class:`ReportFigure`; rendered to both formats."""
     no_release = read_not_applicable(RELEASE.parent)
     registry = read_model(REGISTRY, CalibrationRegistry)
+    store = RawStore(RAW_STORE)
+    records = {uuid: store.record(uuid) for uuid in store.episode_uuids}
     gates = [read_model(p, GateReport) for p in GATES]
     splits = [read_model(p, SplitManifest) for p in sorted(SPLITS.glob("*.json"))
               if p.name != NOT_APPLICABLE_FILE]
@@ -205,6 +327,7 @@ def build_sections(title: str) -> list[tuple[str, list[list[str]] | str]]:
                        measured(p.translation_delta_mm, ".3f"), measured(p.rotation_delta_deg, ".4f"),
                        f"{p.threshold_px} px / {p.threshold_mm} mm / {p.threshold_deg} deg", str(p.passed)]
                       for p in registry.probes]))
+    sections.extend(drift_sections(registry, records))
     for gate in gates:
         sections.append((f"Gate {gate.gate}: {gate.title}", [["check", "passed", "detail"]] +
                          [[c.name, str(c.passed), c.detail] for c in gate.checks] if gate.checks else
@@ -216,6 +339,8 @@ def build_sections(title: str) -> list[tuple[str, list[list[str]] | str]]:
         reasons = [f"{g.gate}:{r.code}" for g, v in zip(gates, per_gate) if v for r in v.reasons]
         verdict_rows.append([uuid[:8]] + [v.verdict.value if v else "-" for v in per_gate] + ["; ".join(reasons)])
     sections.append(("Verdicts", verdict_rows))
+    released = set() if no_release is not None else {e.episode_uuid for e in manifest.episodes}
+    sections.extend(timeline_section(store, records, episode_verdicts(gates), released, cfg.timeline_episodes))
     sections.append(("Corruption suite: which gate fails each defect class (tests/stages/test_corruption_suite.py)",
                      [["defect", "gate", "verdict", "reason", "injected by"]] +
                      [[d.defect, d.gate, d.verdict.value if d.verdict else "stage error naming the file",
@@ -240,6 +365,7 @@ def build_sections(title: str) -> list[tuple[str, list[list[str]] | str]]:
                                              "gripper L1"]] +
                      [[m.split, str(m.test_episodes), str(m.frames), f"{m.position_l1_mm:.1f}",
                        f"{m.rotation_l1_deg:.2f}", f"{m.gripper_l1:.3f}"] for m in evaluation.offline.values()]))
+    sections.append(closed_loop_section(evaluation))
     return sections
 
 
@@ -250,6 +376,14 @@ def to_markdown(title: str, sections) -> str:
         if isinstance(body, str):
             lines += [body, ""]
             continue
+        if isinstance(body, MarkedTable):
+            lines += [f"({body.legend}: marked **EMPTY**)", ""]
+            body = [row + (["**EMPTY**"] if i in body.marked else [""]) if i else row + ["empty"]
+                    for i, row in enumerate(body.rows)]
+        elif body and isinstance(body[0], ReportFigure):
+            for figure in body:
+                lines += [f"![{figure.caption}]({figure.file})", "", f"*{figure.caption}*", ""]
+            continue
         lines.append("| " + " | ".join(body[0]) + " |")
         lines.append("|" + "---|" * len(body[0]))
         lines += ["| " + " | ".join(c.replace("|", "/") for c in row) + " |" for row in body[1:]]
@@ -257,37 +391,63 @@ def to_markdown(title: str, sections) -> str:
     return "\n".join(lines)
 
 
+def _html_table(rows: list[list[str]], marked: frozenset[int] = frozenset()) -> list[str]:
+    parts = ["<table><tr>" + "".join(f"<th>{html.escape(c)}</th>" for c in rows[0]) + "</tr>"]
+    for i, row in enumerate(rows[1:], start=1):
+        css = " class='empty-cell'" if i in marked else ""
+        parts.append(f"<tr{css}>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>")
+    parts.append("</table>")
+    return parts
+
+
 def to_html(title: str, sections) -> str:
     parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>",
-             "<style>body{font-family:sans-serif;margin:2em;max-width:1100px}table{border-collapse:collapse;"
+             "<style>body{font-family:sans-serif;margin:2em;max-width:1150px}table{border-collapse:collapse;"
              "margin-bottom:1.5em}td,th{border:1px solid #999;padding:3px 8px;font-size:13px}"
-             "th{background:#e8eef5}h2{border-bottom:2px solid #36c;padding-top:.5em}</style></head><body>",
+             "th{background:#e8eef5}h2{border-bottom:2px solid #36c;padding-top:.5em}"
+             "tr.empty-cell td{background:#fde0dd;color:#a50f15;font-weight:bold}"
+             ".legend{font-size:12px;color:#a50f15}figure{margin:0 0 2em 0}"
+             "figure img{width:100%;border:1px solid #ccc}figcaption{font-size:12px;color:#333}</style></head><body>",
              f"<h1>{html.escape(title)}</h1>"]
     for heading, body in sections:
-        slug = heading.lower().split(":")[0].replace(" ", "-")
+        slug = heading.lower().split(":")[0].split("(")[0].strip().replace(" ", "-")
         parts.append(f"<section id='{html.escape(slug)}'><h2>{html.escape(heading)}</h2>")
         if isinstance(body, str):
             parts.append(f"<p>{html.escape(body)}</p>")
+        elif isinstance(body, MarkedTable):
+            parts.append(f"<p class='legend'>{html.escape(body.legend)}</p>")
+            parts += _html_table(body.rows, body.marked)
+        elif body and isinstance(body[0], ReportFigure):
+            for figure in body:
+                data = base64.b64encode(figure.png).decode("ascii")
+                parts.append(f"<figure><img alt='{html.escape(figure.caption)}' src='data:image/png;base64,{data}'>"
+                             f"<figcaption>{html.escape(figure.caption)}</figcaption></figure>")
         else:
-            parts.append("<table><tr>" + "".join(f"<th>{html.escape(c)}</th>" for c in body[0]) + "</tr>")
-            for row in body[1:]:
-                parts.append("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>")
-            parts.append("</table>")
+            parts += _html_table(body)
         parts.append("</section>")
     parts.append("</body></html>")
     return "\n".join(parts)
 
 
+def figures_of(sections) -> list[ReportFigure]:
+    return [f for _, body in sections if isinstance(body, list) and body and isinstance(body[0], ReportFigure)
+            for f in body]
+
+
 def main() -> None:
     params = load_params(ReportParams)
-    sections = build_sections(params.report.title)
+    sections = build_sections(params.report)
     version = "none" if read_not_applicable(RELEASE.parent) else read_model(RELEASE, ReleaseManifest).version
     title = f"{params.report.title} — release {version}"
     with atomic_outputs(OUT, SUMMARY) as (out, summary):
         out.mkdir(parents=True)
+        (out / FIGURES).mkdir()
+        figures = figures_of(sections)
+        for figure in figures:
+            (out / figure.file).write_bytes(figure.png)
         (out / "report.md").write_text(to_markdown(title, sections))
         (out / "report.html").write_text(to_html(title, sections))
-        write_json(summary, {"sections": len(sections), "release": version})
+        write_json(summary, {"sections": len(sections), "figures": len(figures), "release": version})
 
 
 if __name__ == "__main__":
