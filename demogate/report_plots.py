@@ -199,8 +199,8 @@ def timeline_figure(tl: EpisodeTimeline) -> Figure:
             ax_auth.text((span.t0 + span.t1) / 2, 0.5, span.state, ha="center", va="center", fontsize=7,
                          clip_on=True)
     if shown:
-        ax_auth.legend(list(shown.values()), list(shown), loc="upper left", bbox_to_anchor=(1.0, 1.25), fontsize=6,
-                       frameon=False, ncol=1 if len(shown) < 4 else 2)
+        ax_auth.legend(list(shown.values()), list(shown), loc="upper left", bbox_to_anchor=(1.0, 1.3), fontsize=6,
+                       frameon=False, handlelength=1.0, labelspacing=0.2)
     ax_auth.set_yticks([])
     ax_auth.set_ylabel("authority", fontsize=8)
     unknown = [what for what, flag in (("authority", tl.authority_unknown), ("safety events", tl.events_unknown))

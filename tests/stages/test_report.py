@@ -197,7 +197,7 @@ def test_coverage_empty_cells_stand_out_in_html(tiny_project):
     empty = sum(c.collected == 0 for c in cover.cells)
     assert empty and (tiny_project / "reports/release/report.html").read_text().count("class='empty-cell'") == empty
     full = cover.model_copy(update={"cells": [c for c in cover.cells if c.collected]})
-    assert "empty-cell" not in to_html("t", [coverage_section(full)])
+    assert "class='empty-cell'" not in to_html("t", [coverage_section(full)])
 
 
 def test_closed_loop_section_shows_the_failure_taxonomy_or_says_not_run():
