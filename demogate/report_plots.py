@@ -10,15 +10,12 @@ mapped by subtracting the episode's ``t_start``, exactly as convert places them 
 from __future__ import annotations
 
 import io
-import os
 from dataclasses import dataclass, field
 
+import matplotlib
 import numpy as np
 
-os.environ.setdefault("MPLBACKEND", "Agg")
-import matplotlib  # noqa: E402
-
-matplotlib.use("Agg")
+matplotlib.use("Agg")  # no display on the machines that render reports
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.colors import ListedColormap  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
