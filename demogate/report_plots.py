@@ -143,6 +143,16 @@ def episode_timeline(table, aligned: AlignedEpisode, record, title: str, file="<
         events_unknown=record.safety_events is None, masks=masks, clear_masks=clear)
 
 
+def _not_recorded(ax, *values: np.ndarray, what: str) -> bool:
+    """Say so on the panel where the aligned table holds no value for it (e.g. an imported source that names
+    its streams otherwise): an empty panel must never read as a flat signal."""
+    if any(np.isfinite(v).any() for v in values):
+        return False
+    ax.text(0.5, 0.5, f"not recorded: {what}", transform=ax.transAxes, ha="center", va="center", fontsize=8,
+            color=EVENT_COLOUR)
+    return True
+
+
 def timeline_figure(tl: EpisodeTimeline) -> Figure:
     """Six panels on one time axis: joints measured vs sent, operator device (raw), what the safety
     projection removed (mapped vs sent), gripper, authority band with safety events, masks raster."""
@@ -172,7 +182,12 @@ def timeline_figure(tl: EpisodeTimeline) -> Figure:
     if tl.projected.any():
         ax_proj.fill_between(tl.t, 0, 1, where=tl.projected, transform=ax_proj.get_xaxis_transform(),
                              color="#fdae6b", alpha=0.5, step="mid", label="projected frames")
-    if not np.nan_to_num(tl.mapped_minus_sent).any():
+    _not_recorded(ax_joint, tl.joint_measured, tl.joint_sent, what="joint_state.position, action.sent.joint_target")
+    _not_recorded(ax_raw, tl.raw_axes, what="teleop.raw.axes")
+    _not_recorded(ax_grip, tl.gripper_mapped, tl.gripper_sent, tl.gripper_width,
+                  what="gripper targets and gripper_state.width")
+    if (not _not_recorded(ax_proj, tl.mapped_minus_sent, what="action.mapped and action.sent joint targets")
+            and not np.nan_to_num(tl.mapped_minus_sent).any()):
         ax_proj.text(0.5, 0.5, "the safety projection changed no command: sent = mapped", transform=ax_proj.transAxes,
                      ha="center", va="center", fontsize=8, color="#6a51a3")
     ax_proj.set_ylabel("safety projection\njoint target (rad)", fontsize=8)
