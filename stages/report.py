@@ -358,9 +358,14 @@ def build_sections(cfg: ReportConfig) -> list[tuple]:
         return sections
     train = read_model(TRAIN, TrainMetrics)
     evaluation = read_model(EVAL, EvalMetrics)
-    sections.append(("Training", [["release", "steps", "final loss", "steps/s", "train episodes"],
-                                  [train.release_version, str(train.steps), f"{train.final_loss:.4f}",
-                                   f"{train.steps_per_s:.2f}", str(train.train_episodes)]]))
+    sections.append(("Training (one checkpoint per split question, authority-aware targets)",
+                     [["split", "steps", "final loss", "steps/s", "train episodes", "train frames", "samples",
+                       "targets", "masked targets (reason: rows)", "excluded inputs (reason: rows)"]] +
+                     [[name, str(train.steps), f"{m.final_loss:.4f}", f"{m.steps_per_s:.2f}", str(m.train_episodes),
+                       str(m.train_frames), str(m.sample_rows), str(m.target_rows),
+                       "; ".join(f"{k}: {v}" for k, v in m.target_excluded.items()) or "none",
+                       "; ".join(f"{k}: {v}" for k, v in m.sample_excluded.items()) or "none"]
+                      for name, m in train.splits.items()]))
     sections.append(("Offline evaluation", [["split", "episodes", "frames", "position L1 (mm)", "rotation L1 (deg)",
                                              "gripper L1"]] +
                      [[m.split, str(m.test_episodes), str(m.frames), f"{m.position_l1_mm:.1f}",

@@ -121,7 +121,7 @@ def test_stages_after_an_empty_admission_say_why_and_nothing_is_faked(imported):
         assert record["stage"] == stage and "no episode is admitted (3 quarantine)" in record["reason"]
         assert [p.name for p in (project / out).iterdir()] == ["NOT_APPLICABLE.json"]  # no empty release
     assert json.loads((project / "metrics/evaluate.json").read_text())["stage"] == "evaluate"
-    assert (project / "plots/train_loss.csv").read_text() == "step,loss\n"
+    assert list((project / "plots/train_loss").iterdir()) == []  # no loss curve without a checkpoint
     gate_e = _gate(project, "e")
     assert gate_e["checks"] == [] and gate_e["not_applicable"][0]["item"] == "release_round_trip"
     report = (project / "reports/release/report.md").read_text()
