@@ -54,7 +54,9 @@ from demogate.sim.operator import (  # noqa: E402
 from demogate.sim.safety import SafetyLimits, SafetyProjection  # noqa: E402
 from demogate.sim.scene import (  # noqa: E402
     GROUP_ENV,
+    Cell,
     PegSpec,
+    RobotSpec,
     SceneSpec,
     build_cell,
     get_robot,
@@ -239,6 +241,131 @@ def render_option(visual_meshes: bool = False) -> mujoco.MjvOption:
     opt.geomgroup[1 if visual_meshes else 0] = 1
     opt.sitegroup[:] = 0
     return opt
+
+
+@dataclass
+class CellStart:
+    """A cell reset for one episode: home pose, the peg placed in its initial-state bin and settled, t = 0."""
+
+    robot: RobotSpec
+    cell: Cell
+    data: mujoco.MjData
+    peg_pos0: np.ndarray
+    peg_quat0: np.ndarray
+
+
+def start_cell(spec: EpisodeSimSpec) -> CellStart:
+    robot = get_robot(spec.robot)
+    cell = build_cell(robot, spec.scene, spec.peg)
+    m = cell.model
+    d = cell.new_data()
+    peg_pos0, peg_quat0 = peg_initial_pose(robot, spec.scene, spec.peg, spec.initial_state_bin, spec.seed)
+    cell.set_peg_pose(d, peg_pos0, peg_quat0)
+    mujoco.mj_forward(m, d)
+    # Let the peg settle on the table before anyone looks at it.
+    for _ in range(50):
+        mujoco.mj_step(m, d)
+    d.time = 0.0
+    mujoco.mj_forward(m, d)
+    return CellStart(robot, cell, d, peg_pos0, peg_quat0)
+
+
+def camera_period(model: mujoco.MjModel, cameras: tuple[str, ...], camera_fps: float) -> float:
+    """Seconds between frames; checks the rate against the physics and that every camera exists."""
+    dt = model.opt.timestep
+    # Cameras are not phase-locked to the physics clock: a frame is rendered at the first physics
+    # step at or after its nominal time, so any rate up to the physics rate works (30 fps on 500 Hz).
+    period = 1.0 / camera_fps
+    if period < dt - 1e-12:
+        raise ValueError(f"camera_fps = {camera_fps} Hz is above the physics rate {1 / dt:.0f} Hz")
+    for cam in cameras:
+        if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, cam) < 0:
+            raise ValueError(f"camera {cam!r} not in model; has {CAMERA_NAMES}")
+    return period
+
+
+class CameraRig:
+    """The offscreen renderer every simulated camera frame comes from (recording and policy alike)."""
+
+    def __init__(self, model: mujoco.MjModel, height: int, width: int, visual_meshes: bool = False):
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+        self.renderer = mujoco.Renderer(model, height, width)
+        self.option = render_option(visual_meshes)
+
+    def render(self, data: mujoco.MjData, cameras: tuple[str, ...]) -> dict[str, np.ndarray]:
+        frames = {}
+        for cam in cameras:
+            self.renderer.update_scene(data, camera=cam, scene_option=self.option)
+            frames[cam] = self.renderer.render().copy()
+        return frames
+
+    def close(self) -> None:
+        self.renderer.close()
+
+
+class GraspWatch:
+    """Whether the peg was grasped: pinched by both fingers while more than 2 cm up, and lifted over 3 cm."""
+
+    def __init__(self, cell: Cell, data: mujoco.MjData):
+        self.cell = cell
+        self.peg_z0 = float(data.xpos[cell.peg_body][2])
+        self.peg_lift = 0.0
+        self.pinched_high = False
+
+    def update(self, data: mujoco.MjData) -> None:
+        pz = float(data.xpos[self.cell.peg_body][2]) - self.peg_z0
+        if pz > 0.02 and peg_pinched(self.cell, data):
+            self.pinched_high = True
+        self.peg_lift = max(self.peg_lift, pz)
+
+    @property
+    def grasped(self) -> bool:
+        return self.pinched_high and self.peg_lift > 0.03
+
+
+def operator_view(robot: RobotSpec, cell: Cell, data: mujoco.MjData) -> Callable[[], Observation]:
+    """What the scripted operator sees of the cell, read live from `data` (base frame)."""
+    r_wb = quat_to_mat(robot.base_quat)
+    hole_top_w = hole_center_world(robot, cell.scene)
+
+    def observe() -> Observation:
+        pb = data.site("peg_bottom").xpos.copy()
+        xm = data.xmat[cell.peg_body].reshape(3, 3)
+        yaw_w = np.arctan2(xm[1, 0], xm[0, 0])
+        yaw_b = yaw_w - np.arctan2(r_wb[1, 0], r_wb[0, 0])
+        return Observation(
+            tcp_pos=world_to_base(robot, data.site_xpos[cell.tcp_site]),
+            peg_bottom_pos=world_to_base(robot, pb),
+            peg_yaw=float(yaw_b),
+            hole_top_pos=world_to_base(robot, hole_top_w),
+        )
+
+    return observe
+
+
+def plan_operator(spec: EpisodeSimSpec, robot: RobotSpec, cell: Cell, data: mujoco.MjData) -> ScriptedOperator:
+    """The scripted operator, planning the task from the TCP pose and peg pose `data` holds now."""
+    r_wb = quat_to_mat(robot.base_quat)
+    tcp_pos_b = world_to_base(robot, data.site_xpos[cell.tcp_site])
+    tcp_rot_b = r_wb.T @ data.site_xmat[cell.tcp_site].reshape(3, 3)
+    return ScriptedOperator(
+        spec.operator, spec.seed, tcp_pos_b, tcp_rot_b, operator_view(robot, cell, data), spec.peg.height_m,
+        spec.peg.shape == "box", spec.scene.hole_depth_m,
+    )
+
+
+def classify_failure(success: bool, safety_stopped: bool, timed_out: bool, grasped: bool) -> str | None:
+    """A demonstration's failure mode, by precedence safety_stop > timeout > grasp_miss > insertion_jam."""
+    if success:
+        return None
+    if safety_stopped:
+        return "safety_stop"
+    if timed_out:
+        return "timeout"
+    if not grasped:
+        return "grasp_miss"
+    return "insertion_jam"
 
 
 class _Recorder:
@@ -471,8 +598,9 @@ def simulate_episode(
 ) -> SimEpisode:
     """Run one episode. `mapped_override(t, q_mapped) -> q` replaces the mapped joint target before the
     safety projection (a test/fault-injection hook; it changes what is recorded as action.mapped)."""
-    robot = get_robot(spec.robot)
-    cell = build_cell(robot, spec.scene, spec.peg)
+    start = start_cell(spec)
+    robot, cell, d = start.robot, start.cell, start.data
+    peg_pos0, peg_quat0 = start.peg_pos0, start.peg_quat0
     m = cell.model
     dt = m.opt.timestep
     div_dev = _divider(spec.device_hz, dt, "device_hz")
@@ -480,47 +608,11 @@ def simulate_episode(
     div_js = _divider(spec.joint_state_hz, dt, "joint_state_hz")
     div_gr = _divider(spec.gripper_hz, dt, "gripper_hz")
     div_f = _divider(spec.force_hz, dt, "force_hz")
-    # Cameras are not phase-locked to the physics clock: a frame is rendered at the first physics
-    # step at or after its nominal time, so any rate up to the physics rate works (30 fps on 500 Hz).
-    cam_period = 1.0 / spec.camera_fps
-    if cam_period < dt - 1e-12:
-        raise ValueError(f"camera_fps = {spec.camera_fps} Hz is above the physics rate {1 / dt:.0f} Hz")
+    cam_period = camera_period(m, spec.cameras, spec.camera_fps)
     next_cam = 0.0
-    for cam in spec.cameras:
-        if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, cam) < 0:
-            raise ValueError(f"camera {cam!r} not in model; has {CAMERA_NAMES}")
-
-    d = cell.new_data()
-    peg_pos0, peg_quat0 = peg_initial_pose(robot, spec.scene, spec.peg, spec.initial_state_bin, spec.seed)
-    cell.set_peg_pose(d, peg_pos0, peg_quat0)
-    mujoco.mj_forward(m, d)
-    # Let the peg settle on the table before the operator looks at it.
-    for _ in range(50):
-        mujoco.mj_step(m, d)
-    d.time = 0.0
-    mujoco.mj_forward(m, d)
 
     r_wb = quat_to_mat(robot.base_quat)
-    hole_top_w = hole_center_world(robot, spec.scene)
-
-    def observe() -> Observation:
-        pb = d.site("peg_bottom").xpos.copy()
-        xm = d.xmat[cell.peg_body].reshape(3, 3)
-        yaw_w = np.arctan2(xm[1, 0], xm[0, 0])
-        yaw_b = yaw_w - np.arctan2(r_wb[1, 0], r_wb[0, 0])
-        return Observation(
-            tcp_pos=world_to_base(robot, d.site_xpos[cell.tcp_site]),
-            peg_bottom_pos=world_to_base(robot, pb),
-            peg_yaw=float(yaw_b),
-            hole_top_pos=world_to_base(robot, hole_top_w),
-        )
-
-    tcp_pos0_b = world_to_base(robot, d.site_xpos[cell.tcp_site])
-    tcp_rot0_b = r_wb.T @ d.site_xmat[cell.tcp_site].reshape(3, 3)
-    operator = ScriptedOperator(
-        spec.operator, spec.seed, tcp_pos0_b, tcp_rot0_b, observe, spec.peg.height_m,
-        spec.peg.shape == "box", spec.scene.hole_depth_m,
-    )
+    operator = plan_operator(spec, robot, cell, d)
     device = TeleopDevice(spec.device, spec.operator, spec.seed)
     mapper = Mapper(cell, spec.mapper, device_dt=1.0 / spec.device_hz)
     mapper.reset(d.qpos)
@@ -534,10 +626,7 @@ def simulate_episode(
 
     renderer = None
     if spec.render and spec.cameras:
-        m.vis.global_.offwidth = max(m.vis.global_.offwidth, spec.image_width)
-        m.vis.global_.offheight = max(m.vis.global_.offheight, spec.image_height)
-        renderer = mujoco.Renderer(m, spec.image_height, spec.image_width)
-        ropt = render_option(spec.render_visual_meshes)
+        renderer = CameraRig(m, spec.image_height, spec.image_width, spec.render_visual_meshes)
 
     rec = {k: _Recorder() for k in ("device", "mapped", "sent", "js", "gr", "f", "truth")}
     cam_t: dict[str, list] = {c: [] for c in spec.cameras}
@@ -546,9 +635,7 @@ def simulate_episode(
     duration = min(operator.duration_s, spec.max_duration_s)
     timed_out = operator.duration_s > spec.max_duration_s
     n_steps = int(round(duration / dt))
-    peg_z0 = float(d.xpos[cell.peg_body][2])
-    peg_lift = 0.0
-    pinched_high = False
+    grasp = GraspWatch(cell, d)
     last_force = 0.0
     max_force = 0.0
     grip_target = 0.0
@@ -614,18 +701,14 @@ def simulate_episode(
             pa = cell.peg_qpos_adr
             rec["truth"].add(t=t, tcp_pos=world_to_base(robot, tcp_w), tcp_quat=matrix_to_quat(r_wb.T @ tcp_r),
                              peg_pos=d.qpos[pa:pa + 3].copy(), peg_quat=d.qpos[pa + 3:pa + 7].copy())
-            pz = float(d.xpos[cell.peg_body][2]) - peg_z0
-            if pz > 0.02 and peg_pinched(cell, d):
-                pinched_high = True
-            peg_lift = max(peg_lift, pz)
+            grasp.update(d)
 
         if i % div_gr == 0:
             rec["gr"].add(t=t, w=cell.gripper_width(d))
 
         if renderer is not None and t >= next_cam - 1e-9:
-            for cam in spec.cameras:
-                renderer.update_scene(d, camera=cam, scene_option=ropt)
-                cam_img[cam].append(renderer.render().copy())
+            for cam, frame in renderer.render(d, spec.cameras).items():
+                cam_img[cam].append(frame)
                 cam_t[cam].append(t)
             next_cam += cam_period
 
@@ -653,21 +736,12 @@ def simulate_episode(
 
     mujoco.mj_forward(m, d)
     state = evaluate_insertion(cell, d, spec.tolerances)
-    grasped = pinched_high and peg_lift > 0.03
-    failure = None
-    if not state.success:
-        if auth.stop_cause is not None:
-            failure = "safety_stop"
-        elif timed_out:
-            failure = "timeout"
-        elif not grasped:
-            failure = "grasp_miss"
-        else:
-            failure = "insertion_jam"
+    grasped = grasp.grasped
+    failure = classify_failure(state.success, auth.stop_cause is not None, timed_out, grasped)
     outcome = Outcome(
         success=state.success, peg_depth_m=state.peg_depth_m, lateral_error_m=state.lateral_error_m,
         tilt_deg=state.tilt_deg, failure=failure, max_contact_force_n=float(max_force), grasped=bool(grasped),
-        peg_lift_m=float(peg_lift),
+        peg_lift_m=float(grasp.peg_lift),
     )
 
     n = robot.n_joints

@@ -109,3 +109,60 @@ def tool_contact_force(cell: Cell, data: mujoco.MjData) -> float:
         mujoco.mj_contactForce(cell.model, data, i, f6)
         total += c.frame.reshape(3, 3).T @ f6[:3]
     return float(np.linalg.norm(total))
+
+
+# Contact categories in the order pair names list them: "finger-peg", "peg-fixture", "arm-table", ...
+CONTACT_CATEGORIES = ("finger", "arm", "peg", "fixture", "table")
+
+
+def geom_contact_categories(cell: Cell) -> list[str | None]:
+    """Per model geom, the task card's name for what it is: finger (pads and fingers), arm (every other robot
+    or gripper geom, the hand included), peg, fixture, table; None for geoms that never collide."""
+    m = cell.model
+    fingers = set(int(g) for g in cell.finger_geoms)
+    robot = set(int(g) for g in cell.robot_geoms)
+    env = set(int(g) for g in cell.env_geoms)
+    categories: list[str | None] = []
+    for g in range(m.ngeom):
+        if g in fingers:
+            categories.append("finger")
+        elif g in robot:
+            categories.append("arm")
+        elif g == cell.peg_geom:
+            categories.append("peg")
+        elif g in env:
+            categories.append("table" if m.geom(g).name == "table" else "fixture")
+        else:
+            categories.append(None)
+    return categories
+
+
+def canonical_contact_pair(name: str) -> str:
+    """`"peg-finger"` -> `"finger-peg"`: both sides named by CONTACT_CATEGORIES, in that order."""
+    parts = name.strip().split("-")
+    if len(parts) != 2 or any(p not in CONTACT_CATEGORIES for p in parts):
+        raise ValueError(f"contact pair {name!r} is not '<a>-<b>' with a, b in {CONTACT_CATEGORIES}")
+    a, b = sorted(parts, key=CONTACT_CATEGORIES.index)
+    return f"{a}-{b}"
+
+
+def contact_pairs(cell: Cell, data: mujoco.MjData, categories: list[str | None] | None = None) -> set[str]:
+    """Canonical pair names of the contacts MuJoCo holds now (penetrating or touching, dist <= 0)."""
+    categories = categories if categories is not None else geom_contact_categories(cell)
+    pairs = set()
+    for i in range(data.ncon):
+        c = data.contact[i]
+        if c.dist > 0:
+            continue  # inside the margin only: not touching yet
+        a, b = categories[int(c.geom1)], categories[int(c.geom2)]
+        if a is None or b is None:
+            continue
+        a, b = sorted((a, b), key=CONTACT_CATEGORIES.index)
+        pairs.add(f"{a}-{b}")
+    return pairs
+
+
+def disallowed_contacts(seen: set[str] | list[str], allowed: list[str] | tuple[str, ...]) -> list[str]:
+    """The pairs in `seen` that the task card's `allowed_contact` list does not name, sorted."""
+    ok = {canonical_contact_pair(p) for p in allowed}
+    return sorted({canonical_contact_pair(p) for p in seen} - ok)
