@@ -56,6 +56,8 @@ class ACTActionSource:
         self.chunk_size = int(config.chunk_size)
         self.device = device
         self.image_keys = self.loaded.image_keys
+        # (C, H, W) the checkpoint was trained on: a rollout at another image size is refused, not resized.
+        self.image_shapes = {k: tuple(config.input_features[k].shape) for k in self.image_keys}
         self.cameras = tuple(k[len(IMAGE_PREFIX):] for k in self.image_keys)
         if STATE_KEY not in self.loaded.input_keys:
             raise ValueError(f"{policy_dir}: policy does not read {STATE_KEY}")
@@ -90,7 +92,11 @@ class ACTActionSource:
                 if cam not in obs.images:
                     raise ValueError(f"policy reads camera {cam!r}; the observation has {sorted(obs.images)}")
                 # LeRobot hands images to policies as float CHW in [0, 1].
-                batch[key] = torch.from_numpy(obs.images[cam]).permute(2, 0, 1).float().div_(255.0)
+                image = torch.from_numpy(obs.images[cam]).permute(2, 0, 1).float().div_(255.0)
+                if tuple(image.shape) != self.image_shapes[key]:
+                    raise ValueError(f"camera {cam!r} gives {tuple(image.shape)} images (C, H, W); the policy "
+                                     f"was trained on {self.image_shapes[key]}")
+                batch[key] = image
             self._last_batch = self.loaded.preprocessor(batch)
         # Between predictions select_action pops its queue and never reads the batch it is given.
         threads = torch.get_num_threads()

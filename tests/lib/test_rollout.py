@@ -286,3 +286,5 @@ def test_act_temporal_ensemble_queries_every_frame(tiny_act):
     assert not np.allclose(result.proposals, blocking.proposals)
     with pytest.raises(ValueError, match="execution"):
         ACTActionSource(policy_dir, execution="async")
+    with pytest.raises(ValueError, match="trained on"):
+        run_trial(replace(spec, image_height=IMG + 8), ACTActionSource(policy_dir))
