@@ -69,6 +69,28 @@ def test_replayed_demonstration_succeeds(demo):
     assert sum(record.rejection_codes.values()) == record.proposals
 
 
+def test_replay_into_a_moved_hole_jams(demo):
+    spec, episode = demo
+    # The fixture 12 mm off where the demonstration put the peg: it lands on the wall's top face.
+    hx, hy = spec.scene.hole_xy_base
+    moved = replace(spec, scene=replace(spec.scene, hole_xy_base=(hx + 0.012, hy)), max_duration_s=16.0)
+    result = run_trial(moved, ReplayActionSource.from_episode(episode))
+    assert result.grasped and "peg-fixture" in result.contacts_seen and result.disallowed_contacts == []
+    assert result.failure == "insertion_jam" and not result.success
+
+
+def test_carrying_the_peg_until_the_time_runs_out_is_a_timeout(demo):
+    spec, episode = demo
+    # Replay up to the end of the lift, then hold the peg in the air.
+    t_transport = next(t for t, phase in episode.phases if phase == "transport")
+    keep = episode.sent.t <= t_transport
+    source = ReplayActionSource(episode.sent.t[keep], episode.sent.joint_target[keep],
+                                episode.sent.gripper_target[keep])
+    result = run_trial(replace(spec, max_duration_s=t_transport + 1.0), source)
+    assert result.grasped and "peg-fixture" not in result.contacts_seen
+    assert result.failure == "timeout"
+
+
 def test_home_hold_fails_as_grasp_miss():
     spec = EpisodeSimSpec(seed=2, render=False, max_duration_s=4.0)
     result = run_trial(spec, HoldPoseActionSource.home("panda"))
