@@ -46,6 +46,7 @@ import numpy as np  # noqa: E402
 from demogate.sim.controller import JointController  # noqa: E402
 from demogate.sim.episode import (  # noqa: E402
     CameraRig,
+    CellStart,
     EpisodeSimSpec,
     GraspWatch,
     _divider,
@@ -175,7 +176,7 @@ def classify_trial(stopped: bool, disallowed: bool, success: bool, grasped: bool
 class _Takeover:
     """The scripted operator taking over from the pose the policy left: device -> mapper -> proposal."""
 
-    def __init__(self, spec: EpisodeSimSpec, start, t0: float, q_sent: np.ndarray, gripper: float):
+    def __init__(self, spec: EpisodeSimSpec, start: CellStart, t0: float, q_sent: np.ndarray, gripper: float):
         self.t0 = t0
         self.operator = plan_operator(spec, start.robot, start.cell, start.data)
         self.device = TeleopDevice(spec.device, spec.operator, spec.seed)
@@ -198,7 +199,8 @@ class _Takeover:
 
 def run_trial(spec: EpisodeSimSpec, source: ActionSource, settings: RolloutSettings | None = None) -> TrialResult:
     """One closed-loop trial of `source` in the cell `spec` describes (robot, scene, peg, bin, seed, rates,
-    image size, safety limits, task tolerances, max duration). `spec.operator` only matters when assisted."""
+    image size, safety limits, task tolerances, max duration). `spec.operator` only matters when assisted;
+    the spec's scripted incidents (intervention, controller stall, E-stop, safeguard stop) are not played."""
     settings = settings or RolloutSettings()
     start = start_cell(spec)
     cell, d = start.cell, start.data
@@ -267,13 +269,14 @@ def run_trial(spec: EpisodeSimSpec, source: ActionSource, settings: RolloutSetti
                 if takeover is not None:
                     q_prop, g_prop = takeover.propose(ctl_dt)
                 else:
-                    q_prop, g_prop = action[:n_joints], float(np.clip(action[n_joints], 0.0, 1.0))
+                    q_prop, g_prop = action[:n_joints], float(action[n_joints])
                 res = safety.project(q_prop, last_force, cell.arm_qpos(d))
-                gripper_target = g_prop
+                # The gripper command is a fraction closed; the projection only guards the arm.
+                gripper_target = float(np.clip(g_prop, 0.0, 1.0))
                 if takeover is None:
                     prop_t.append(t)
                     proposals.append(np.append(q_prop, g_prop))
-                    sent.append(np.append(res.sent, g_prop))
+                    sent.append(np.append(res.sent, gripper_target))
                     codes.append(res.rejection_code)
                 if res.rejection_code == "force" and settings.stop_on_force_limit:
                     stop_t = t
