@@ -90,9 +90,9 @@ stages:
     plots: [{plots/train_loss: {cache: false, x: step, y: loss}}]  # one curve per split question
   evaluate:
     cmd: python -m stages.evaluate
-    deps: [stages/evaluate.py, demogate/policy.py, demogate/training_targets.py, demogate/sim, schemas, models/act,
-           data/release, data/splits]
-    params: [robot, evaluate]
+    deps: [stages/evaluate.py, stages/capture_sim.py, demogate/policy.py, demogate/policy_runner.py,
+           demogate/training_targets.py, demogate/sim, schemas, models/act, data/release, data/splits]
+    params: [robot, task, capture, evaluate]
     outs: [{reports/evaluate.json: {cache: false}}]
     metrics: [{metrics/evaluate.json: {cache: false}}]
   report:

@@ -457,6 +457,24 @@ evaluate:
   - split_new_scene
   - split_new_epoch
   max_frames_per_episode: 400
+  closed_loop:
+    enabled: true
+    execution: blocking
+    temporal_ensemble_coeff: 0.01
+    max_duration_s: 25.0
+    seed: 2027
+    assist_after_s: null
+    stop_on_force_limit: true
+    success_hold_s: 0.5
+    conditions:
+      new_layouts:
+        policy_split: split_in_domain
+        objects: train
+        trials: 15
+      held_out_object:
+        policy_split: split_new_object
+        objects: test
+        trials: 15
 report:
   title: demogate release report
   timeline_episodes: all

@@ -1,8 +1,14 @@
-"""evaluate: each split question's checkpoint on that question's held-out manifest.
+"""evaluate: each split question's checkpoint offline on its held-out manifest, then closed loop in MuJoCo.
 
-Position and rotation errors are measured where they matter, at the TCP: predicted
-and recorded sent joint targets both go through the robot's forward kinematics. Only
-rows the checkpoint's own target selection would imitate are scored.
+Offline: position and rotation errors are measured where they matter, at the TCP: predicted and
+recorded sent joint targets both go through the robot's forward kinematics. Only rows the
+checkpoint's own target selection would imitate are scored.
+
+Closed loop (``evaluate.closed_loop``): each condition runs one question's checkpoint for N trials in
+new layouts (every initial-state bin, peg poses jittered by seeds no capture used) on the objects and
+scenes of that split's train or test episodes. The policy's actions are mapped proposals: they pass
+the same safety projection as teleoperation before the simulated controller, and the task card's
+evaluator scores each trial with the failure taxonomy.
 """
 
 from __future__ import annotations
@@ -11,20 +17,24 @@ import json
 import sys
 from pathlib import Path
 
+from typing import Literal
+
 import numpy as np
 from pydantic import Field
 
 from demogate.errors import InputError
 from demogate.io import read_model, write_json, write_model
 from demogate.policy import predict_actions
-from demogate.training_targets import TargetSelection
 from demogate.sim.kinematics import ForwardKinematics
+from demogate.training_targets import TargetSelection
 from demogate.stage import atomic_outputs, load_params, progress, read_not_applicable, run_stage
 from schemas.common import StageNotApplicable, StrictModel
-from schemas.config import RobotConfig
-from schemas.metrics import EvalMetrics, OfflineMetrics
+from schemas.config import RobotConfig, TaskCard
+from schemas.metrics import ClosedLoopMetrics, ClosedLoopTrial, EvalMetrics, OfflineMetrics
 from schemas.release import ReleaseManifest
 from schemas.split import SplitManifest
+# The config -> simulator translation belongs to capture_sim; trials use the same cell, rates and limits.
+from stages.capture_sim import CaptureConfig, CaptureParams, plan_episodes, sim_spec
 
 RELEASE = Path("data/release")
 SPLITS = Path("data/splits")
@@ -34,13 +44,36 @@ DETAIL = Path("reports/evaluate.json")
 TRAINED_ON = "demogate_trained_on.json"
 
 
+class ClosedLoopConditionConfig(StrictModel):
+    policy_split: str = Field(description="whose checkpoint runs")
+    objects: Literal["train", "test"] = Field(description="object instances (and scenes) of that split's "
+                                                          "train or held-out episodes")
+    trials: int = Field(ge=1)
+
+
+class ClosedLoopConfig(StrictModel):
+    enabled: bool
+    execution: Literal["blocking", "temporal_ensemble"]
+    temporal_ensemble_coeff: float = Field(gt=0)
+    max_duration_s: float = Field(gt=0)
+    seed: int
+    assist_after_s: float | None = Field(description="None: never assisted; else a scripted operator takes over "
+                                                     "a policy that has not grasped by then")
+    stop_on_force_limit: bool
+    success_hold_s: float = Field(ge=0)
+    conditions: dict[str, ClosedLoopConditionConfig]
+
+
 class EvaluateConfig(StrictModel):
     splits: list[str] = Field(min_length=1)
     max_frames_per_episode: int = Field(ge=1)
+    closed_loop: ClosedLoopConfig
 
 
 class EvaluateParams(StrictModel):
     robot: RobotConfig
+    task: TaskCard
+    capture: CaptureConfig
     evaluate: EvaluateConfig
 
 
@@ -110,7 +143,50 @@ def evaluate(params: EvaluateParams) -> tuple[EvalMetrics, dict]:
         results[name] = offline_metrics(name, preds, fk)
         detail[name] = {"episodes": split.test, "checkpoint": str(checkpoint), **results[name].model_dump()}
         progress("evaluate", i + 1, len(splits), f"offline {name}")
-    return EvalMetrics(release_version=manifest.version, offline=results), detail
+    closed_loop, trials = None, []
+    if params.evaluate.closed_loop.enabled:
+        closed_loop, trials = run_closed_loop(params, manifest, {n: s[0] for n, s in splits.items()})
+    detail["closed_loop_trials"] = [t.model_dump(mode="json") for t in trials]
+    return EvalMetrics(release_version=manifest.version, offline=results, closed_loop=closed_loop), detail
+
+
+def run_closed_loop(params: EvaluateParams, manifest: ReleaseManifest, splits: dict[str, SplitManifest]
+                    ) -> tuple[ClosedLoopMetrics, list[ClosedLoopTrial]]:
+    import dataclasses
+
+    from demogate.policy_runner import ACTActionSource
+    from demogate.sim.rollout import RolloutCondition, RolloutSettings, run_conditions
+    from demogate.sim.scene import SCENES
+
+    cfg = params.evaluate.closed_loop
+    capture_params = CaptureParams(robot=params.robot, task=params.task, capture=params.capture)
+    plan = plan_episodes(capture_params)
+    base = dataclasses.replace(sim_spec(capture_params, plan[0]), max_duration_s=cfg.max_duration_s)
+    base = dataclasses.replace(base, **{k: None for k in ("intervention", "controller_stall",
+                                                           "protective_stop_at_s", "estop_at_s")})
+    pegs = {}
+    for item in plan:
+        pegs.setdefault(item["object"], sim_spec(capture_params, item).peg)
+    episodes = {e.episode_uuid: e for e in manifest.episodes}
+    settings = RolloutSettings(allowed_contact=tuple(params.task.allowed_contact),
+                               stop_on_force_limit=cfg.stop_on_force_limit, success_hold_s=cfg.success_hold_s,
+                               assist_after_s=cfg.assist_after_s)
+    conditions = []
+    for name, c in cfg.conditions.items():
+        if c.policy_split not in splits:
+            raise InputError(Path("params.yaml"), f"closed-loop condition {name!r} runs split {c.policy_split!r}, "
+                                                  f"which evaluate.splits does not list",
+                             field=f"evaluate.closed_loop.conditions.{name}.policy_split")
+        chosen = [episodes[u] for u in getattr(splits[c.policy_split], c.objects)]
+        source = ACTActionSource(MODEL / c.policy_split, execution=cfg.execution,
+                                 temporal_ensemble_coeff=cfg.temporal_ensemble_coeff)
+        conditions.append(RolloutCondition(
+            name=name, policy_split=c.policy_split, source=source,
+            object_instances=[pegs[o] for o in sorted({e.object_instance for e in chosen})],
+            scenes=[SCENES[s] for s in sorted({e.scene_id for e in chosen})],
+            initial_state_bins=sorted(params.task.initial_state_bins.values()), trials=c.trials,
+            settings=settings))
+    return run_conditions(conditions, base, cfg.execution, cfg.seed, {int(i["seed"]) for i in plan})
 
 
 def main() -> None:

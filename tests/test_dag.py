@@ -53,6 +53,37 @@ def test_dvc_repro_builds_a_loadable_release(dag_repo):
     assert evaluate["offline"]["split_in_domain"]["position_l1_mm"] > 0
 
 
+def test_dvc_exp_run_compares_training_settings_and_reruns_only_downstream(dag_repo):
+    """`dvc exp run -S train.<key>=...`: only train, evaluate and report rerun, and `dvc exp show` compares."""
+    run(["git", "add", "-A"], dag_repo)
+    run(["git", "commit", "-qm", "tiny run"], dag_repo)
+    baseline = json.loads((dag_repo / "metrics/train.json").read_text())
+    out = _dvc(dag_repo, "exp", "run", "-n", "longer", "-S", "experiment=tiny", "-S", "train.steps=4",
+               "-S", "train.lr=0.0003")
+    ran = {line.split("'")[1] for line in out.stdout.splitlines() if line.startswith("Running stage")}
+    assert ran == {"train", "evaluate", "report"}, out.stdout
+    shown = json.loads(_dvc(dag_repo, "exp", "show", "--json").stdout)
+    experiments = {}
+    for commit in shown:  # the workspace and baseline commits, each with the experiments derived from it
+        named = [(commit.get("name") or commit["rev"], commit)]
+        named += [(r.get("name") or e.get("name") or e["rev"], e) for r in commit.get("experiments") or []
+                  for e in r["revs"]]
+        for name, exp in named:
+            data = exp.get("data") or {}
+            params = data.get("params", {}).get("params.yaml", {}).get("data", {})
+            metrics = data.get("metrics", {})
+            if params and metrics:
+                experiments[name] = (params["train"], metrics)
+    assert "longer" in experiments, list(experiments)
+    longer_params, longer_metrics = experiments["longer"]
+    assert longer_params["steps"] == 4 and longer_params["lr"] == 0.0003
+    train_metrics = longer_metrics["metrics/train.json"]["data"]
+    assert train_metrics["steps"] == 4 and baseline["steps"] == 2
+    assert "split_in_domain" in longer_metrics["metrics/evaluate.json"]["data"]["offline"]
+    others = [p for name, (p, _) in experiments.items() if name != "longer"]
+    assert any(p["steps"] == 2 for p in others)  # the baseline row sits beside it
+
+
 def test_dvc_exp_run_on_the_ur5e(dag_repo):
     run(["git", "add", "-A"], dag_repo)
     run(["git", "commit", "-qm", "default run", "--allow-empty"], dag_repo)

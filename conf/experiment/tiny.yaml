@@ -21,3 +21,8 @@ train:
   n_heads: 2
 evaluate:
   max_frames_per_episode: 20
+  closed_loop:
+    max_duration_s: 3.0
+    conditions:
+      new_layouts: {trials: 2}
+      held_out_object: {trials: 1}

@@ -18,3 +18,7 @@ source:
     gripper: unknown            # Modbus register counts; no physical unit known
     timestamps: s               # ROS time
   collection_plan: {}           # no plan is known for recordings made elsewhere
+# Closed-loop trials run the simulated cell; recordings from another cell have no simulator to replay them in.
+evaluate:
+  closed_loop:
+    enabled: false

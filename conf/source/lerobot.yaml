@@ -7,3 +7,7 @@ source:
   kind: lerobot
   path: data/import/lerobot
   collection_plan: {}           # no plan is known for recordings made elsewhere
+# Closed-loop trials run the simulated cell; recordings from another cell have no simulator to replay them in.
+evaluate:
+  closed_loop:
+    enabled: false
