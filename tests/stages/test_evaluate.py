@@ -46,3 +46,40 @@ def test_checkpoint_of_another_question_is_refused(project_copy):
 def test_missing_split_is_refused(project_copy):
     (project_copy / "data/splits/split_in_domain.json").unlink()
     _refused(project_copy, "split_in_domain")
+
+
+def test_closed_loop_trials_per_condition_with_the_failure_taxonomy(tiny_project):
+    import yaml
+
+    params = yaml.safe_load((tiny_project / "params.yaml").read_text())["evaluate"]["closed_loop"]
+    metrics = read_model(tiny_project / "metrics/evaluate.json", EvalMetrics)
+    trials = json.loads((tiny_project / "reports/evaluate.json").read_text())["closed_loop_trials"]
+    closed = metrics.closed_loop
+    assert closed is not None and closed.execution == "blocking" and closed.max_duration_s == params["max_duration_s"]
+    assert set(closed.conditions) == set(params["conditions"])
+    for name, c in closed.conditions.items():
+        mine = [t for t in trials if t["condition"] == name]
+        assert c.trials == len(mine) == params["conditions"][name]["trials"]
+        assert c.policy_split == params["conditions"][name]["policy_split"]
+        failed = sum(c.failures.values())
+        assert failed + c.success_unassisted + c.success_assisted == c.trials
+        assert all(t["proposals"] > 0 and (t["failure"] is None) == t["success"] for t in mine)
+    split = json.loads((tiny_project / "data/splits/split_new_object.json").read_text())
+    manifest = json.loads((tiny_project / "data/release/manifest.json").read_text())
+    held_out = {e["object_instance"] for e in manifest["episodes"] if e["episode_uuid"] in split["test"]}
+    assert set(closed.conditions["held_out_object"].object_instances) == held_out
+    # Layouts are new: no trial reuses a capture seed.
+    capture = yaml.safe_load((tiny_project / "params.yaml").read_text())["capture"]
+    recorded = len(list((tiny_project / "data/capture_truth").glob("*.json")))
+    capture_seeds = {capture["seed"] * 1000 + k for k in range(recorded)}  # stages/capture_sim.plan_episodes
+    assert recorded and not capture_seeds & {t["seed"] for t in trials}
+
+
+def test_a_condition_whose_checkpoint_is_not_evaluated_is_refused(project_copy):
+    import yaml
+
+    path = project_copy / "params.yaml"
+    params = yaml.safe_load(path.read_text())
+    params["evaluate"]["splits"] = ["split_in_domain"]
+    path.write_text(yaml.safe_dump(params))
+    _refused(project_copy, "evaluate.closed_loop.conditions.held_out_object.policy_split", "split_new_object")
