@@ -494,3 +494,7 @@ source:
     - op_alice
     - op_bob
     - op_carol
+executor:
+  kind: process
+  workers: 2
+  ray_address: null

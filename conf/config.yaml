@@ -15,3 +15,11 @@ defaults:
   - source: capture_sim
   - _self_
   - experiment: null
+
+# Per-episode work (align) runs through this executor: a local process pool, or Ray
+# (`-S executor.kind=ray`, a local cluster; `-S executor.ray_address=ray://head:10001` for an existing one).
+# Outputs are byte-identical whichever runs them.
+executor:
+  kind: process
+  workers: 2
+  ray_address: null

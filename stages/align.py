@@ -32,10 +32,11 @@ from pydantic import Field, model_validator
 from demogate import clock_sync as cs
 from demogate.clocks import episode_times
 from demogate.errors import InputError
+from demogate.executor import ExecutorConfig, map_tasks
 from demogate.imported_align import ImportedNotAlignable, align_imported
 from demogate.io import column_array, read_model, read_table, write_json, write_model, write_table
 from demogate.rawstore import RawStore
-from demogate.stage import atomic_outputs, load_params, progress, run_stage
+from demogate.stage import atomic_outputs, load_params, run_stage
 from demogate.stream_health import stream_health
 from demogate.timeline import (
     Bracket,
@@ -220,6 +221,7 @@ class AlignConfig(StrictModel):
 
 class AlignParams(StrictModel):
     align: AlignConfig
+    executor: ExecutorConfig
 
 
 def _method(stream: str, cfg: AlignConfig) -> str:
@@ -746,21 +748,31 @@ def _align_imported_episode(store: RawStore, uuid: str, record: ImportedEpisodeR
     return episode
 
 
-def align_all(store_root: Path, registry_file: Path, cfg: AlignConfig, out_dir: Path) -> AlignedIndex:
+def align_task(store_root: Path, uuid: str, cfg: AlignConfig, epochs: dict[str, str], out_file: Path
+               ) -> AlignedEpisode | UnalignedEpisode:
+    """One episode, as an executor task: everything it needs is in its arguments, and it writes only its file."""
+    try:
+        return align_episode(RawStore(store_root), uuid, cfg, epochs, out_file)
+    except EpisodeNotAlignable as why:
+        # One episode without a timeline must not stop a session: it is listed, and split excludes it.
+        return UnalignedEpisode(episode_uuid=uuid, code=why.code, detail=why.detail)
+
+
+def align_all(store_root: Path, registry_file: Path, cfg: AlignConfig, out_dir: Path,
+              executor: ExecutorConfig | None = None) -> AlignedIndex:
     store = RawStore(store_root)
     registry = read_model(registry_file, CalibrationRegistry)
     links = {link.episode_uuid: link.epochs for link in registry.links}
     (out_dir / "episodes").mkdir(parents=True, exist_ok=True)
-    episodes, unaligned = [], []
-    for i, uuid in enumerate(store.episode_uuids):
+    for uuid in store.episode_uuids:
         if uuid not in links:
             raise InputError(registry_file, f"episode {uuid} has no calibration-epoch link", field="links")
-        try:
-            episodes.append(align_episode(store, uuid, cfg, links[uuid], out_dir / "episodes" / f"{uuid}.parquet"))
-        except EpisodeNotAlignable as why:
-            # One episode without a timeline must not stop a session: it is listed, and split excludes it.
-            unaligned.append(UnalignedEpisode(episode_uuid=uuid, code=why.code, detail=why.detail))
-        progress("align", i + 1, len(store.episode_uuids), uuid)
+    tasks = [(Path(store_root), uuid, cfg, links[uuid], out_dir / "episodes" / f"{uuid}.parquet")
+             for uuid in store.episode_uuids]
+    results = map_tasks(align_task, tasks, executor or ExecutorConfig(kind="process", workers=1), stage="align",
+                        labels=list(store.episode_uuids))
+    episodes = [r for r in results if isinstance(r, AlignedEpisode)]
+    unaligned = [r for r in results if isinstance(r, UnalignedEpisode)]
     fps = episodes[0].fps if episodes else 0.0
     master = episodes[0].master_stream if episodes else cfg.master  # imported: the camera the source has
     index = AlignedIndex(master_stream=master, fps=fps, episodes=episodes, unaligned=unaligned)
@@ -789,7 +801,7 @@ def summarise(index: AlignedIndex) -> dict:
 def main() -> None:
     params = load_params(AlignParams)
     with atomic_outputs(OUT, SUMMARY) as (out, summary):
-        index = align_all(STORE, REGISTRY, params.align, out)
+        index = align_all(STORE, REGISTRY, params.align, out, params.executor)
         write_json(summary, summarise(index))
 
 

@@ -503,3 +503,21 @@ def test_streams_share_a_lookup_only_where_their_stamps_are_the_same():
         found = lookups.find(search, stamps, t_master)
         assert found is not first
         _same_lookup(found, search(stamps, t_master))
+
+
+@pytest.mark.parametrize("kind,workers", [("process", 1), ("ray", 2)])
+def test_outputs_are_byte_identical_across_executors_and_worker_counts(tiny_project, tmp_path, kind, workers):
+    """The tiny run aligned with the default local pool (2 workers); inline and a local Ray cluster must agree."""
+    from demogate.executor import ExecutorConfig
+    from stages.align import align_all
+
+    params = load_params(AlignParams, tiny_project / "params.yaml")
+    assert params.executor.kind == "process" and params.executor.workers == 2
+    out = tmp_path / "aligned"
+    align_all(tiny_project / "data/raw_store", tiny_project / "data/calibration/registry.json", params.align, out,
+              ExecutorConfig(kind=kind, workers=workers))
+    reference = tiny_project / "data/aligned"
+    files = sorted(p.relative_to(reference) for p in reference.rglob("*") if p.is_file())
+    assert files and files == sorted(p.relative_to(out) for p in out.rglob("*") if p.is_file())
+    for rel in files:
+        assert (out / rel).read_bytes() == (reference / rel).read_bytes(), rel

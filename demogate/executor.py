@@ -1,0 +1,127 @@
+"""Per-episode work through an executor chosen by config: inline, a local process pool, or Ray.
+
+Every task is a pure function of its arguments that writes only its own output file, so results do not depend
+on the executor or the worker count: they are returned in submission order and the stage writes its index from
+them. An executor that cannot start (Ray not installed, no cluster at the address) fails before any task is
+submitted; a task that raises or a worker that dies fails the whole map, and the stage's ``atomic_outputs``
+then leaves no partial output.
+
+A Ray cluster elsewhere (``executor.ray_address: ray://head:10001`` or ``auto``) must see the same paths: the
+project directory on a shared filesystem, and the same environment on every node.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import socket
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any, Literal
+
+from pydantic import Field
+
+from demogate.errors import InputError
+from schemas.common import StrictModel
+
+
+class ExecutorConfig(StrictModel):
+    kind: Literal["process", "ray"] = Field(description="process: a local pool (workers 1 runs inline); ray")
+    workers: int = Field(ge=1, description="parallel tasks (a local Ray cluster gets this many CPUs)")
+    ray_address: str | None = Field(default=None, description="None: start a local Ray cluster; else connect "
+                                                              "(auto, or ray://host:port)")
+
+
+class ExecutorUnavailable(InputError):
+    """The configured executor cannot run here; raised before any work starts (names the config key)."""
+
+    def __init__(self, message: str, field: str = "executor.kind"):
+        super().__init__("params.yaml", message, field=field)
+
+
+def _reachable(address: str, timeout_s: float = 3.0) -> bool:
+    """A TCP connect to ``host:port`` (``ray://`` stripped): Ray itself retries an unreachable head for minutes."""
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    try:
+        with socket.create_connection((host or "127.0.0.1", int(port)), timeout=timeout_s):
+            return True
+    except (OSError, ValueError):
+        return False
+
+
+def _progress(stage: str | None, done: int, total: int, what: str) -> None:
+    if stage is not None:
+        from demogate.stage import progress
+
+        progress(stage, done, total, what)
+
+
+def map_tasks(fn: Callable[..., Any], tasks: Sequence[tuple], cfg: ExecutorConfig, *, stage: str | None = None,
+              labels: Sequence[str] | None = None) -> list[Any]:
+    """``[fn(*args) for args in tasks]`` on the configured executor, results in task order."""
+    labels = list(labels) if labels is not None else [str(i) for i in range(len(tasks))]
+    if not tasks:
+        return []
+    if cfg.kind == "ray":
+        return _map_ray(fn, tasks, cfg, stage, labels)
+    if cfg.workers == 1 or len(tasks) == 1:
+        results = []
+        for i, args in enumerate(tasks):
+            results.append(fn(*args))
+            _progress(stage, i + 1, len(tasks), labels[i])
+        return results
+    # forkserver: workers never inherit a parent's threads or open renderers (MuJoCo EGL, torch).
+    context = mp.get_context("forkserver")
+    with ProcessPoolExecutor(min(cfg.workers, len(tasks)), mp_context=context) as pool:
+        futures = [pool.submit(fn, *args) for args in tasks]
+        results = []
+        for i, future in enumerate(futures):
+            results.append(future.result())  # a worker's exception (or death) is raised here
+            _progress(stage, i + 1, len(tasks), labels[i])
+        return results
+
+
+def _start_ray(cfg: ExecutorConfig):
+    try:
+        import ray
+    except ImportError as why:
+        raise ExecutorUnavailable(f"executor.kind=ray but Ray is not installed ({why}); pip install ray, or use "
+                                  "executor.kind=process") from why
+    if ray.is_initialized():  # the caller's own session (e.g. a notebook connected to a cluster)
+        return ray, False
+    if cfg.ray_address not in (None, "auto") and not _reachable(cfg.ray_address):
+        raise ExecutorUnavailable(f"no Ray cluster answers at {cfg.ray_address}", field="executor.ray_address")
+    try:
+        if cfg.ray_address is None:
+            ray.init(num_cpus=cfg.workers, include_dashboard=False, log_to_driver=False,
+                     configure_logging=False)
+        else:
+            ray.init(address=cfg.ray_address, log_to_driver=False, configure_logging=False)
+    except Exception as why:  # Ray raises ConnectionError, RuntimeError or its own types
+        where = cfg.ray_address or "a local cluster"
+        raise ExecutorUnavailable(f"executor.kind=ray: cannot start or reach {where}: {why}",
+                                  field="executor.ray_address" if cfg.ray_address else "executor.kind") from why
+    return ray, True
+
+
+def _map_ray(fn, tasks, cfg: ExecutorConfig, stage: str | None, labels: list[str]) -> list[Any]:
+    ray, started_here = _start_ray(cfg)
+    try:
+        # max_retries=0: a crashed worker fails the stage instead of silently re-running an episode.
+        remote = ray.remote(max_retries=0)(fn)
+        refs = [remote.remote(*args) for args in tasks]
+        position = {ref: i for i, ref in enumerate(refs)}
+        results: list[Any] = [None] * len(refs)
+        pending, done = list(refs), 0
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            i = position[ready[0]]
+            try:
+                results[i] = ray.get(ready[0])
+            except ray.exceptions.RayTaskError as why:  # the task's own exception, re-raised as itself
+                raise why.as_instanceof_cause() from None
+            done += 1
+            _progress(stage, done, len(refs), labels[i])
+        return results
+    finally:
+        if started_here:
+            ray.shutdown()

@@ -1,0 +1,74 @@
+"""The executor: same results in the same order whichever runs them; a broken executor fails before any work."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from demogate.executor import ExecutorConfig, ExecutorUnavailable, map_tasks
+
+
+def square_into(path: str, x: int) -> int:
+    with open(path, "a") as f:
+        f.write(f"{x}\n")
+    return x * x
+
+
+def die(x: int) -> int:
+    if x == 2:
+        os._exit(3)  # a worker that dies, not one that raises
+    return x
+
+
+def fail(x: int) -> int:
+    if x == 1:
+        raise ValueError(f"task {x} is bad")
+    return x
+
+
+CONFIGS = [ExecutorConfig(kind="process", workers=1), ExecutorConfig(kind="process", workers=2),
+           ExecutorConfig(kind="ray", workers=2)]
+
+
+@pytest.mark.parametrize("cfg", CONFIGS, ids=lambda c: f"{c.kind}-{c.workers}")
+def test_results_come_back_in_task_order(cfg, tmp_path, capsys):
+    log = tmp_path / "log"
+    tasks = [(str(log), x) for x in range(5)]
+    assert map_tasks(square_into, tasks, cfg, stage="demo") == [0, 1, 4, 9, 16]
+    assert sorted(log.read_text().split()) == ["0", "1", "2", "3", "4"]
+    assert capsys.readouterr().err.count("[demo] ") == 5  # one progress line per task
+
+
+@pytest.mark.parametrize("cfg", CONFIGS[1:], ids=lambda c: f"{c.kind}-{c.workers}")
+def test_a_dead_worker_fails_the_map(cfg):
+    with pytest.raises(Exception) as caught:
+        map_tasks(die, [(x,) for x in range(4)], cfg)
+    assert not isinstance(caught.value, ExecutorUnavailable)
+
+
+@pytest.mark.parametrize("cfg", CONFIGS, ids=lambda c: f"{c.kind}-{c.workers}")
+def test_a_task_error_is_raised_as_itself(cfg):
+    with pytest.raises(ValueError, match="task 1 is bad"):
+        map_tasks(fail, [(x,) for x in range(3)], cfg)
+
+
+def test_no_cluster_at_the_address_fails_before_any_work(tmp_path):
+    log = tmp_path / "log"
+    cfg = ExecutorConfig(kind="ray", workers=2, ray_address="ray://127.0.0.1:9")
+    with pytest.raises(ExecutorUnavailable, match=r"params.yaml: executor.ray_address: no Ray cluster answers"):
+        map_tasks(square_into, [(str(log), 1)], cfg)
+    assert not log.exists()
+
+
+def test_ray_not_installed_says_so(tmp_path):
+    # A fresh interpreter in which `import ray` fails, as on a machine without it.
+    code = ("import sys; sys.modules['ray'] = None\n"
+            "from demogate.executor import ExecutorConfig, ExecutorUnavailable, map_tasks\n"
+            "try:\n"
+            "    map_tasks(print, [(1,)], ExecutorConfig(kind='ray', workers=1))\n"
+            "except ExecutorUnavailable as e:\n"
+            "    print('refused:', e)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert "refused: params.yaml: executor.kind: executor.kind=ray but Ray is not installed" in out.stdout
+    assert out.stdout.count("1\n") == 0  # the task never ran
