@@ -4,7 +4,7 @@ stages:
   capture_sim:
     cmd: python -m stages.capture_sim
     deps: [stages/capture_sim.py, demogate/sim, demogate/recorder.py, demogate/faults.py, demogate/clocks.py,
-           demogate/calibration.py, demogate/video.py, schemas]
+           demogate/calibration.py, demogate/video.py, demogate/timing.py, schemas]
     params: [robot, task, capture]
     outs: [data/capture, data/capture_truth]
     metrics: [{summaries/capture_sim.json: {cache: false}}]
@@ -66,7 +66,7 @@ stages:
     metrics: [{summaries/split.json: {cache: false}}]
   convert:
     cmd: python -m stages.convert
-    deps: [stages/convert.py, demogate/lerobot_io.py, demogate/release_stats.py, demogate/video.py, demogate/release_manifest.py,
+    deps: [stages/convert.py, demogate/lerobot_io.py, demogate/timing.py, demogate/release_stats.py, demogate/video.py, demogate/release_manifest.py,
            demogate/release/store.py, demogate/sim/kinematics.py, demogate/sim/scene.py, demogate/sim/safety.py,
            schemas, requirements.lock, data/raw_store, data/aligned, data/calibration, data/splits,
            reports/gates/gate_a.json, reports/gates/gate_b.json,
@@ -76,7 +76,7 @@ stages:
     metrics: [{summaries/convert.json: {cache: false}}]
   gate_e:
     cmd: python -m stages.gate_e
-    deps: [stages/gate_e.py, demogate/gatekit.py, demogate/lerobot_io.py, schemas, data/release, data/aligned,
+    deps: [stages/gate_e.py, demogate/gatekit.py, demogate/lerobot_io.py, demogate/timing.py, schemas, data/release, data/aligned,
            data/raw_store]
     outs: [{reports/gates/gate_e.json: {cache: false}}]
     metrics: [{summaries/gate_e.json: {cache: false}}]

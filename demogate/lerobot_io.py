@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from demogate.timing import span
+
 log = logging.getLogger(__name__)
 
 EXTRA_PREFIX = "demogate."
@@ -307,7 +309,8 @@ def write_dataset(
                     ds.add_frame(frame)
                 # LeRobot's parallel path forks a process pool per episode from a process that already
                 # runs torch/encoder threads (fork-after-threads can deadlock); off unless asked for.
-                ds.save_episode(parallel_encoding=parallel_encoding)
+                with span("video_encode"):  # LeRobot encodes the episode's videos here (and writes its parquet)
+                    ds.save_episode(parallel_encoding=parallel_encoding)
                 uuids.append(ep.episode_uuid)
                 lengths.append(ep.n_frames)
                 if progress is not None:

@@ -30,6 +30,7 @@ from demogate.io import write_json, write_model
 from demogate.recorder import RECORDER_VERSION, CameraRegime, ClockTruth, EpisodeContext, record_episode
 from demogate.video import encode_video
 from demogate.stage import atomic_outputs, load_params, progress, run_stage
+from demogate.timing import recording, span
 from schemas.common import StrictModel
 from schemas.config import RobotConfig, TaskCard
 from schemas.faults import FaultSpec
@@ -671,7 +672,8 @@ def capture_session(params: CaptureParams, out_dir: Path, truth_dir: Path) -> di
             ProcessPoolExecutor(1, **fresh) as encoder:
 
         def encode(path, frames, **kwargs):
-            encoder.submit(encode_video, path, frames, **kwargs).result()
+            with span("video_encode"):
+                encoder.submit(encode_video, path, frames, **kwargs).result()
 
         # Each episode renders from the cameras where their mounts have crept to at its start.
         episodes = pool.map(_simulate_job, [(params_json, item, mounts[item["block_id"]].pose(t).tolist(),
@@ -680,13 +682,16 @@ def capture_session(params: CaptureParams, out_dir: Path, truth_dir: Path) -> di
         # Calibration captures queue behind the episodes in the same workers.
         board_jobs = [pool.submit(_board_job, (params_json, it["block"], it["scene"], schedule[it["block"]]))
                       for it in first_item.values()]
-        for i, (item, t_start, sim) in enumerate(zip(plan, starts, episodes)):
+        for i, (item, t_start) in enumerate(zip(plan, starts)):
+            with span("simulate_render"):  # waiting for the workers: physics is a small share of it
+                sim = next(episodes)
             truth = record(params, item, t_start, sim, out_dir, encode)
             truth["scene_camera"] = mounts[item["block_id"]].episode_truth(t_start, truth["duration_s"])
             truth["wrist_camera"] = wrist_mounts[item["block_id"]].episode_truth(t_start, truth["duration_s"])
             truths.append(truth)
             progress("capture_sim", i + 1, len(plan), item["uuid"])
-        boards = [job.result() for job in board_jobs]
+        with span("simulate_render"):
+            boards = [job.result() for job in board_jobs]
     cameras_by_block = {}
     for block_id, (captures, camera_truth) in zip(block_ids, boards):
         items = [item for item in plan if item["block_id"] == block_id]
@@ -716,8 +721,8 @@ def capture_session(params: CaptureParams, out_dir: Path, truth_dir: Path) -> di
 
 def main() -> None:
     params = load_params(CaptureParams)
-    with atomic_outputs(OUT, TRUTH, SUMMARY) as (out, truth, summary):
-        write_json(summary, capture_session(params, out, truth))
+    with atomic_outputs(OUT, TRUTH, SUMMARY) as (out, truth, summary), recording() as timings:
+        write_json(summary, {**capture_session(params, out, truth), "timings": timings.summary()})
 
 
 if __name__ == "__main__":

@@ -45,6 +45,7 @@ from demogate.stage import (
     run_stage,
     write_not_applicable,
 )
+from demogate.timing import recording
 from demogate.verdicts import combined_verdicts
 from demogate.video import decode_video
 from schemas.aligned import MASK_KINDS, AlignedIndex
@@ -336,14 +337,16 @@ def main() -> None:
             lineage.write_text(record.model_dump_json(indent=2) + "\n")
             write_json(summary, {"episodes": 0, "frames": 0, "version": "none"})
             return
-        manifest, n_frames = convert(params, out)
+        with recording() as timings:
+            manifest, n_frames = convert(params, out)
         manifest_sha256 = sha256_file(out / "manifest.json")
         releases.refuse_republish(manifest.version, manifest_sha256, PARAMS_FILE, "convert.version")
         commit, dirty = git_state()
         write_model(lineage, ReleaseLineage(version=manifest.version, parent_version=manifest.parent_version,
                                             manifest_sha256=manifest_sha256, code_commit=commit,
                                             code_dirty=dirty, created_at=datetime.now(UTC).isoformat()))
-        write_json(summary, {"episodes": len(manifest.episodes), "frames": n_frames, "version": manifest.version})
+        write_json(summary, {"episodes": len(manifest.episodes), "frames": n_frames, "version": manifest.version,
+                             "timings": timings.summary()})
 
 
 if __name__ == "__main__":

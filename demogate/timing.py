@@ -1,0 +1,53 @@
+"""Named wall-time spans a stage records into the summary it already writes.
+
+A stage opens ``recording()`` around its work and writes ``Timings.summary()`` into its summary file;
+code anywhere below it (its own or a library's) marks a span with ``span(name)``. Outside a recording,
+``span`` costs one context-variable lookup and records nothing, so library code can mark spans
+without knowing which stage, test or benchmark calls it. Spans of the same name add up; they measure
+the calling thread's wall time, i.e. how long the stage waited for that work, not CPU time spent in
+worker processes that run beside it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections.abc import Iterator
+from contextvars import ContextVar
+from dataclasses import dataclass, field
+
+_ACTIVE: ContextVar[Timings | None] = ContextVar("demogate_timings", default=None)
+
+
+@dataclass
+class Timings:
+    started: float = field(default_factory=time.perf_counter)
+    spans: dict[str, float] = field(default_factory=dict)
+
+    def summary(self) -> dict[str, float]:
+        """Seconds per span and the whole recording (``total_s``), rounded to milliseconds."""
+        return {"total_s": round(time.perf_counter() - self.started, 3),
+                **{f"{name}_s": round(seconds, 3) for name, seconds in sorted(self.spans.items())}}
+
+
+@contextlib.contextmanager
+def recording() -> Iterator[Timings]:
+    timings = Timings()
+    token = _ACTIVE.set(timings)
+    try:
+        yield timings
+    finally:
+        _ACTIVE.reset(token)
+
+
+@contextlib.contextmanager
+def span(name: str) -> Iterator[None]:
+    timings = _ACTIVE.get()
+    if timings is None:
+        yield
+        return
+    start = time.perf_counter()
+    try:
+        yield
+    finally:
+        timings.spans[name] = timings.spans.get(name, 0.0) + time.perf_counter() - start
