@@ -1,0 +1,59 @@
+"""The benchmark runner: every row of its table gets a measured value or says why it has none."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from benchmarks.run_all import ROWS, Row, downstream_of, markdown, render_encode_seconds
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_downstream_of_evaluate_is_read_from_dvc_yaml():
+    assert downstream_of("evaluate") == {"evaluate", "report"}
+    assert {"ingest", "align", "convert", "train", "report"} <= downstream_of("capture_sim")
+
+
+def test_render_encode_seconds_reads_the_stage_spans(tmp_path):
+    (tmp_path / "capture_sim.json").write_text(json.dumps(
+        {"episodes": 2, "timings": {"total_s": 10.0, "simulate_render_s": 6.0, "video_encode_s": 2.5}}))
+    (tmp_path / "ingest.json").write_text(json.dumps({"episodes": 2}))
+    assert render_encode_seconds(tmp_path) == {
+        "capture_sim": {"simulate_render_s": 6.0, "video_encode_s": 2.5, "total_s": 10.0}}
+
+
+def test_a_row_without_a_value_shows_its_reason():
+    table = markdown([Row("audit", "audit vs fastest peer", None, ">= 3x", None, "cmd",
+                          reason="peers not installed: bash setup.sh")])
+    assert "not measured: peers not installed: bash setup.sh" in table and "| n/a |" in table
+
+
+@pytest.mark.slow
+def test_quick_run_fills_every_row(tiny_project, tmp_path):
+    out = tmp_path / "table.json"
+    env = dict(os.environ, PYTHONPATH=str(ROOT), MUJOCO_GL="egl", HF_HUB_OFFLINE="1")
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.run_all", "--project", str(tiny_project), "--quick",
+                           "--repro-config", "tiny", "--work", str(tmp_path / "work"), "--json", str(out)],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=3600)
+    assert proc.returncode == 0, proc.stderr[-5000:]
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["key"] for r in rows] == list(ROWS)
+    for r in rows:
+        assert r["command"], r
+        if r["value"] is None:  # only a stated reason may stand in for a figure, never a failure
+            assert r["reason"] and not r["reason"].startswith("failed"), r
+        else:
+            assert r["met"] in (True, False), r
+    by_key = {r["key"]: r for r in rows}
+    share = by_key["repro_share"]["data"]
+    assert 0 < share["render_encode_s"] < share["wall_s"]
+    assert {"capture_sim", "convert"} <= share["spans"].keys()
+    noop = by_key["noop"]["data"]
+    assert "evaluate" in noop["would_run"] and noop["upstream"] == []
+    assert "| figure | value | target | met? | command |" in proc.stdout
