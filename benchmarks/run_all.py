@@ -266,9 +266,19 @@ def finished_copy(project: Path, repo: Path) -> Path:
     return repo
 
 
-def _changed_stages(repo: Path) -> list[str]:
+def stale_stages(repo: Path) -> dict[str, list[str]]:
+    """What `dvc status` says is out of date, per stage; outputs merely absent from a fresh copy's cache
+    read ``not in cache`` and are not staleness."""
     _, proc = _dvc(repo, "status", "--json")
-    return sorted(json.loads(proc.stdout or "{}"))
+    out = {}
+    for stage, entries in json.loads(proc.stdout or "{}").items():
+        reasons = set()
+        for entry in entries:
+            for kind, changes in (entry.items() if isinstance(entry, dict) else [(str(entry), {})]):
+                states = set(changes.values()) if isinstance(changes, dict) else {str(changes)}
+                reasons |= {f"{kind}: {state}" for state in states}
+        out[stage] = sorted(reasons)
+    return out
 
 
 def downstream_of(stage: str) -> set[str]:
@@ -289,11 +299,13 @@ def downstream_of(stage: str) -> set[str]:
 def noop_repro(opts: Options) -> Row:
     repo = finished_copy(opts.project, opts.work / "noop")
     committed = ""
-    stale = _changed_stages(repo)
-    if stale:
-        # The project's lock does not match its outputs or code: record what it has, so the no-op is one.
+    status = stale_stages(repo)
+    stale = {k: v for k, v in status.items() if any("not in cache" not in r for r in v)}
+    if status:
+        # Record the copied outputs (and, where the project's lock is stale, its code) so the no-op is one.
         _dvc(repo, "commit", "-f", "-q")
-        committed = f"dvc.lock was stale for {stale}; `dvc commit -f` first. "
+        committed = (f"dvc.lock stale for {sorted(stale)}; " if stale else "") + \
+            f"`dvc commit -f` first ({len(status)} stages had outputs not in the fresh copy's cache). "
     first, _ = _dvc(repo, "repro")  # hashes every output once into DVC's state database
     runs = []
     for _ in range(1 if opts.quick else 3):
