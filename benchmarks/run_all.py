@@ -284,7 +284,8 @@ def stale_stages(repo: Path) -> dict[str, list[str]]:
 def downstream_of(stage: str) -> set[str]:
     """``stage`` and every stage that (transitively) reads one of its outputs, from dvc.yaml."""
     stages = yaml.safe_load((CHECKOUT / "dvc.yaml").read_text())["stages"]
-    outs = {name: {o if isinstance(o, str) else next(iter(o)) for o in spec.get("outs", [])}
+    outs = {name: {o if isinstance(o, str) else next(iter(o))
+                   for kind in ("outs", "metrics", "plots") for o in spec.get(kind, [])}
             for name, spec in stages.items()}
     found, frontier = {stage}, [stage]
     while frontier:
