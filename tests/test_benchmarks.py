@@ -17,7 +17,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_downstream_of_evaluate_is_read_from_dvc_yaml():
     assert downstream_of("evaluate") == {"evaluate", "report"}
-    assert {"ingest", "align", "convert", "train", "report"} <= downstream_of("capture_sim")
+    assert {"align", "gate_a", "convert", "train", "evaluate", "report"} <= downstream_of("calibrate")
+    assert "ingest" not in downstream_of("calibrate")
 
 
 def test_render_encode_seconds_reads_the_stage_spans(tmp_path):
