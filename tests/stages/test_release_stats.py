@@ -6,7 +6,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from demogate.io import read_model
+from demogate.io import read_model, sha256_file
 from demogate.lerobot_io import load_dataset
 from demogate.release_stats import QUANTILES, compute_split_stats, quantile_key, stats_path
 from schemas.release import ReleaseManifest
@@ -119,6 +119,11 @@ def test_train_refuses_statistics_that_do_not_match_the_split(project_copy, edit
     stats = json.loads(path.read_text())
     edit(stats)
     path.write_text(json.dumps(stats))
+    # Re-hash it into the manifest, so the file passes the sha256 check and its content is what is refused.
+    manifest_path = project_copy / "data/release/manifest.json"
+    manifest = json.loads(manifest_path.read_text())
+    manifest["splits"][SPLIT]["train_stats_sha256"] = sha256_file(path)
+    manifest_path.write_text(json.dumps(manifest))
     before = snapshot([project_copy / "models", project_copy / "metrics"])
     proc = run_stage(project_copy, "train", check=False)
     assert proc.returncode == 2, proc.stderr[-2000:]
