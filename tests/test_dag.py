@@ -53,6 +53,17 @@ def test_dvc_repro_builds_a_loadable_release(dag_repo):
     assert evaluate["offline"]["split_in_domain"]["position_l1_mm"] > 0
 
 
+def test_noop_repro_row_reruns_nothing_upstream_of_an_evaluate_change(dag_repo, tmp_path):
+    """benchmarks.run_all's `noop` row on a DVC-run project: a no-op repro runs no stage, and an evaluate-only
+    param change would rerun evaluate and report only (read from `dvc repro --dry`)."""
+    from tests.test_benchmarks import run_rows
+
+    _, rows = run_rows(dag_repo, tmp_path, ["noop"])
+    noop = rows[0]
+    assert noop["key"] == "noop" and noop["value"] is not None, noop
+    assert noop["data"]["upstream"] == [] and set(noop["data"]["would_run"]) == {"evaluate", "report"}, noop
+
+
 def test_dvc_exp_run_compares_training_settings_and_reruns_only_downstream(dag_repo):
     """`dvc exp run -S train.<key>=...`: only train, evaluate and report rerun, and `dvc exp show` compares."""
     run(["git", "add", "-A"], dag_repo)
