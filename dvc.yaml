@@ -25,7 +25,7 @@ stages:
     metrics: [{summaries/calibrate.json: {cache: false}}]
   align:
     cmd: python -m stages.align
-    deps: [stages/align.py, demogate/executor.py, demogate/imported_align.py, demogate/timeline.py, demogate/clocks.py, demogate/clock_sync.py, demogate/stream_health.py,
+    deps: [stages/align.py, demogate/executor.py, demogate/imported_align.py, demogate/timeline.py, demogate/timeline_kernels.py, demogate/clocks.py, demogate/clock_sync.py, demogate/stream_health.py,
            demogate/video.py, demogate/sim/kinematics.py, demogate/sim/scene.py, schemas, data/raw_store, data/calibration]
     params: [align, executor]
     outs: [data/aligned]

@@ -1,21 +1,24 @@
-"""Align throughput: align's vectorised resampling vs a seed-001-style per-frame loop, same streams, one run.
+"""Align throughput: align's compiled resampling vs a seed-001-style per-frame loop, same streams, one run.
 
 The reference does what seed 001's scripts do: for every master frame and every quantity, a
 binary search (``bisect``) for the bracketing samples, then linear interpolation (slerp for a
 rotation that is interpolated, a hold for commands, a frame pick for cameras) in Python. Align
-does the same lookups with one vectorised search per stream over all frames and all its columns
-(``stages.align.resample_values`` / ``resample_frames``: the functions align's resample_stream
-itself calls, with the episode's ``SharedLookups`` as align_episode passes it: streams with the
-same stamps share a lookup, and one on another's sample grid starts from that one's rows). Both
-run here on the same prepared streams (probe offsets, clock-jump and cross-correlation
-corrections already applied; columns read from the tables before either is timed), their
-outputs are compared value by value, and the ratio of their frame rates is printed.
+resamples each stream in one compiled pass over all frames and all its columns
+(``demogate.timeline_kernels``, through ``stages.align.resample_values`` / ``resample_frames``: the
+functions align's resample_stream itself calls, with the episode's ``SharedLookups`` as
+align_episode passes it: streams with the same stamps share a lookup). Both run here on the same
+prepared streams (probe offsets, clock-jump and cross-correlation corrections already applied;
+columns read from the tables before either is timed), their outputs are compared value by value,
+and the ratio of their frame rates is printed.
 
-Two lengths are measured, because the reference costs O(frames) in Python while align pays a
-fixed per-stream cost of a few dozen numpy calls: the recorded episodes as they are (the default
-run's are ~14 s), and minutes-long episodes made by concatenating each episode's recorded streams
-with themselves, every copy shifted by the episode's span (``--minutes``, default 5). The ratio
-printed against the 100x target is the long one; the short one is printed beside it.
+The kernels are compiled (or loaded from numba's cache) by one align pass over the first episode
+before anything is timed, and the time that took is printed: it is paid once per process, not per
+episode, and is not in the ratio.
+
+Two lengths are measured: the recorded episodes as they are (the default run's are ~14 s), and
+minutes-long episodes made by concatenating each episode's recorded streams with themselves,
+every copy shifted by the episode's span (``--minutes``, default 5). Both ratios are printed
+against the 100x target.
 
 Peak memory is measured per episode with ``tracemalloc`` around the whole of align's episode
 function (decode, correlation, resampling, writing): it stays flat as episodes accumulate,
@@ -288,7 +291,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--project", type=Path, default=Path("."), help="directory holding data/raw_store")
     parser.add_argument("--build", action="store_true", help="build the tiny run in a temp dir and use it")
-    parser.add_argument("--repeats", type=int, default=20, help="repetitions of the (fast) vectorised pass at "
+    parser.add_argument("--repeats", type=int, default=20, help="repetitions of the (fast) align pass at "
                                                                "both lengths; the reference loop runs 3 times; "
                                                                "the best of each counts")
     parser.add_argument("--minutes", type=float, default=5.0, help="length of the lengthened episodes")
@@ -309,6 +312,11 @@ def main() -> None:
     cfg = load_params(AlignParams, CHECKOUT / "params.yaml").align
     store = RawStore(project / "data/raw_store")
     registry = read_model(project / "data/calibration/registry.json", CalibrationRegistry)
+    t_master, jobs = episode_streams(store, store.episode_uuids[0], cfg)
+    started = time.perf_counter()
+    align_side(jobs, t_master)
+    print(f"align's kernels compiled or loaded from cache in {time.perf_counter() - started:.2f} s, "
+          "once, before the timed region")
     results = {"recorded": measure_throughput(store, cfg, args.repeats, None),
                # As many align runs on the long episodes: one takes milliseconds, and the first few after
                # the reference loop run on the caches and heap that loop left (up to 3x slower).
@@ -321,10 +329,10 @@ def main() -> None:
               f"{r['frames'] / r['reference_s']:.0f} frames/s, align {r['frames'] / r['align_s']:.0f} frames/s "
               f"-> ratio {r['ratio']:.0f}x")
         print(f"  agreement: max |reference - align| = {r['max_abs_diff']:.3g} over every value and age")
-    long = results["long"]
-    print(f"ratio on ~{long['episode_s'] / 60:.0f}-minute episodes {long['ratio']:.0f}x (target >= 100x: "
-          f"{'met' if long['ratio'] >= 100 else 'NOT met'}); on the recorded ~{results['recorded']['episode_s']:.0f} s "
-          f"episodes {results['recorded']['ratio']:.0f}x")
+    recorded, long = results["recorded"], results["long"]
+    print(f"ratio on the recorded ~{recorded['episode_s']:.0f} s episodes {recorded['ratio']:.0f}x, on "
+          f"~{long['episode_s'] / 60:.0f}-minute episodes {long['ratio']:.0f}x (target >= 100x: "
+          f"{'met at both lengths' if min(recorded['ratio'], long['ratio']) >= 100 else 'NOT met at both lengths'})")
     m = measure_memory(store, cfg, registry)
     mib = 1 / 2 ** 20
     print("peak traced memory per episode (align_episode, MiB): "

@@ -1,19 +1,20 @@
-"""Resampling streams onto a master timeline: values, ages and masks, vectorised.
+"""Resampling streams onto a master timeline: values, ages and masks.
 
 Every function takes source event times (already on the episode timeline, sorted) and
 query times and returns, per query, the value, the signed age ``dt = t - t_event``
 of the sample it rests on, and which query times lie outside the source span
-(``pad``). Nothing here invents values outside that span. Each lookup is one
-vectorised search over all query times (``last_at_or_before``: the result of
-``searchsorted``, found from the previous query's row), not a Python loop per frame.
+(``pad``). Nothing here invents values outside that span. Each stream is one compiled
+pass over all query times (``demogate.timeline_kernels``): the rows of ``searchsorted``,
+each found from the previous query's, and the values held or interpolated in the same loop.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from demogate import timeline_kernels as kernels
 
 
 @dataclass
@@ -24,122 +25,49 @@ class Resampled:
     interpolated: np.ndarray  # (Q,) value synthesised between two samples
     index: np.ndarray        # (Q,) source row the value rests on (-1 where pad)
     neighbour: np.ndarray | None = None  # (Q,) the other source row an interpolated value uses
+    lookup: "HeldRows | Bracket | None" = None  # the search it rests on, reusable by a stream with the same stamps
 
 
-_row_numbers_table = [np.zeros(0)]
-
-
-def _row_numbers(n: int) -> np.ndarray:
-    """0.0, 1.0, ..., n - 1 as a read-only view of one table kept across calls (grown, never rebuilt
-    per stream: building it would cost a third of the search it serves)."""
-    table = _row_numbers_table[0]
-    if len(table) < n:
-        table = np.arange(1 << max(n - 1, 1).bit_length(), dtype=np.float64)
-        table.flags.writeable = False
-        _row_numbers_table[0] = table
-    return table[:n]
-
-
-# Below this many queries a guessed search (np.interp's, or from a guess) saves less than its
-# few extra passes cost.
-_GUESSED_SEARCH_MIN_QUERIES = 1024
-
-
-def last_at_or_before(t_src: np.ndarray, t_query: np.ndarray, guess: np.ndarray | None = None) -> np.ndarray:
-    """Per query, the row of the latest sample at or before it (-1 before the first):
-    ``np.searchsorted(t_src, t_query, side="right") - 1``, exactly.
-
-    ``guess``: the rows another stream on the same sample grid (same rate and span, its stamps a
-    little apart) found for these queries. Shifted by the difference at one query, each is
-    checked against this stream's stamps, and only the queries it misses are searched. Few
-    queries are searched directly: the check would cost more than it saves.
-    """
-    n = len(t_src)
-    if guess is not None and n >= 2 and len(guess) == len(t_query) >= _GUESSED_SEARCH_MIN_QUERIES:
-        # Shifted at a middle query: the first and last may lie outside either stream (pad, clipped rows).
-        middle = len(t_query) // 2
-        row = guess + (int(np.searchsorted(t_src, t_query[middle], side="right")) - 1 - int(guess[middle]))
-        np.maximum(row, 0, out=row)
-        np.minimum(row, n - 2, out=row)
-        # t[row] <= t < t[row + 1] names the row uniquely; NaN on either side fails it.
-        hit = t_src.take(row) <= t_query
-        hit &= t_query < t_src[1:].take(row)
-        if not hit.all():
-            missed = np.flatnonzero(~hit)
-            row[missed] = _search(t_src, t_query[missed])
-        return row
-    return _search(t_src, t_query)
-
-
-def _search(t_src: np.ndarray, t_query: np.ndarray) -> np.ndarray:
-    """``last_at_or_before`` from nothing.
-
-    ``np.interp`` starts each query's search at the previous query's row, so on sorted queries
-    (master frames) it looks a few rows ahead where ``searchsorted`` bisects the whole stream anew
-    for every query. Interpolating the row numbers gives row + fraction, which is never below the
-    row and at most rounds up to the next one; one comparison takes that back.
-    """
-    n = len(t_src)
-    if (len(t_query) >= _GUESSED_SEARCH_MIN_QUERIES and n >= 2 and t_src.dtype == np.float64
-            and t_query.dtype == np.float64 and math.isfinite(t_src[0]) and math.isfinite(t_src[-1])):
-        position = np.interp(t_query, t_src, _row_numbers(n), left=0.0, right=n - 1.0)
-        if position.min() >= 0.0:  # False on a NaN query, which searchsorted orders after every sample
-            row = position.astype(np.intp)
-            row -= t_src.take(row) > t_query
-            return row
-    row = np.searchsorted(t_src, t_query, side="right")
-    row -= 1
-    return row
+def _stamps(t: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(t, dtype=np.float64)
 
 
 def _as_2d(values: np.ndarray) -> np.ndarray:
-    values = np.asarray(values, dtype=np.float64)
+    values = np.ascontiguousarray(values, dtype=np.float64)
     return values[:, None] if values.ndim == 1 else values
 
 
 @dataclass
 class HeldRows:
-    """Where a zero-order hold finds each query in one stream's stamps: reusable by every stream
-    with the same stamps (see ``held_rows``)."""
+    """Where a zero-order hold finds each query in one stream's stamps (``searchsorted`` side="right",
+    minus one): reusable by every stream with the same stamps."""
 
     index: np.ndarray        # (Q,) the latest sample at or before t (-1 where pad)
-    rows: np.ndarray         # (Q,) the same, 0 where pad: safe to gather with
     pad: np.ndarray
     age: np.ndarray          # NaN where pad
-    padded: bool             # pad.any()
-
-
-def held_rows(t_src: np.ndarray, t_query: np.ndarray, guess: np.ndarray | None = None) -> HeldRows:
-    """``guess``: as for ``last_at_or_before``."""
-    idx = last_at_or_before(t_src, t_query, guess)
-    pad = idx < 0  # the search never passes the end, so only the start needs a guard
-    if pad.any():
-        safe = np.maximum(idx, 0)
-        age = t_query - t_src.take(safe)
-        age[pad] = np.nan
-        return HeldRows(idx, safe, pad, age, True)
-    return HeldRows(idx, idx, pad, t_query - t_src.take(idx), False)  # the usual case: no copy, no masking
 
 
 def resample_hold(t_src: np.ndarray, values: np.ndarray, t_query: np.ndarray,
                   rows: HeldRows | None = None) -> Resampled:
     """Zero-order hold: the latest sample at or before t (commands stay in force until replaced).
 
-    ``rows``: ``held_rows(t_src, t_query)`` when a stream with the same stamps already found them.
+    ``rows``: the ``lookup`` of a stream with the same stamps resampled before; without it the
+    lookup (this result's ``lookup``) and the values come from one pass.
     """
     values = _as_2d(values)
     if rows is None:
-        rows = held_rows(t_src, t_query)
-    out = values.take(rows.rows, axis=0)
-    if rows.padded:  # rows by number: a boolean mask over (Q, k) costs a pass of its own
-        out[np.flatnonzero(rows.pad)] = np.nan
-    return Resampled(out, rows.age, rows.pad, np.zeros(len(t_query), bool), rows.index, rows.index)
+        index, age, out = kernels.hold(_stamps(t_src), values, _stamps(t_query))
+        rows = HeldRows(index, index < 0, age)
+    else:
+        out = kernels.gather_held(values, rows.index)
+    return Resampled(out, rows.age, rows.pad, np.zeros(len(t_query), bool), rows.index, rows.index, rows)
 
 
 @dataclass
 class Bracket:
-    """The two samples around every query, found by one search (see ``bracket``): reusable by
-    every stream with the same stamps."""
+    """The two samples around every query: the right one is the first at or after t (``searchsorted``
+    side="left"), the left one the sample before it, both kept inside the stream (right in rows
+    1 .. n - 1). Reusable by every stream with the same stamps."""
 
     left: np.ndarray
     right: np.ndarray
@@ -151,90 +79,24 @@ class Bracket:
     index: np.ndarray        # that sample's row (-1 where pad)
     neighbour: np.ndarray    # the other row an interpolated value uses
     interpolated: np.ndarray
-    padded: bool             # pad.any()
-    hits_right: bool         # exact_right.any()
-
-
-def bracket(t_src: np.ndarray, t_query: np.ndarray, guess: np.ndarray | None = None) -> Bracket:
-    """``guess``: as for ``last_at_or_before``."""
-    n = len(t_src)
-    # The right sample is the first at or after t (searchsorted side="left"), the left one the
-    # sample before it, both kept inside the stream: right in rows 1 .. n - 1.
-    if len(t_query) < _GUESSED_SEARCH_MIN_QUERIES:  # few queries: searchsorted costs least
-        right = np.searchsorted(t_src, t_query, side="left")
-        # np.clip costs several times these two on short arrays; this runs once per stream and episode.
-        np.minimum(right, n - 1, out=right)
-        np.maximum(right, 1, out=right)
-        left = right - 1
-        t_left = t_src.take(left)
-    else:
-        # The last sample at or before t is the left one unless t is on its stamp.
-        left = last_at_or_before(t_src, t_query, guess)
-        np.maximum(left, 0, out=left)
-        np.minimum(left, n - 2, out=left)
-        t_left = t_src.take(left)
-        on_left = t_left == t_query
-        if on_left.any():  # on a stamp: that sample is the right one (the first of equal stamps)
-            hit = np.flatnonzero(on_left)
-            first = np.searchsorted(t_src, t_query[hit], side="left")
-            left[hit] = np.minimum(np.maximum(first, 1), n - 1) - 1
-            t_left[hit] = t_src.take(left[hit])
-        right = left + 1
-    t_right = t_src.take(right)
-    since_left = t_query - t_left
-    to_right = t_query - t_right
-    span = t_right - t_left
-    positive = span > 0
-    if positive.all():  # strictly increasing stamps: no division guard needed
-        w = since_left / span
-    else:
-        with np.errstate(divide="ignore", invalid="ignore"):
-            w = since_left / span
-        w[~positive] = 0.0  # coincident samples: take the left one
-    pad = (t_query < t_src[0]) | (t_query > t_src[-1])
-    padded = bool(pad.any())
-    # Inside the span the left sample is never after t nor the right one before it, so no abs():
-    # the signs differ only on padded queries, which are masked below.
-    exact_left = since_left <= 1e-9
-    exact_right = to_right >= -1e-9
-    hits_right = bool(exact_right.any())
-    if not (hits_right or padded):  # the usual case: every value rests on its left sample
-        return Bracket(left, right, w, pad, exact_left, exact_right, since_left, left,
-                       np.where(exact_left, left, right), ~exact_left, False, False)
-    interpolated = ~(exact_left | exact_right | pad)
-    rest = np.where(exact_right, right, left)
-    age = np.where(exact_right, to_right, since_left)  # t - t_src[rest], without a second gather
-    if padded:
-        age[pad] = np.nan
-        rest[pad] = -1
-    return Bracket(left, right, w, pad, exact_left, exact_right, age, rest,
-                   np.where(interpolated, right, rest), interpolated, padded, hits_right)
 
 
 def _single_sample(t_src: np.ndarray, values: np.ndarray, t_query: np.ndarray) -> Resampled:
     """Nothing to interpolate between: only an exact hit has a value."""
     n = len(t_src)
-    hit = np.abs(t_query - t_src[0]) <= 1e-9 if n else np.zeros(len(t_query), bool)
+    hit = np.abs(t_query - t_src[0]) <= kernels.EXACT_S if n else np.zeros(len(t_query), bool)
     out = np.where(hit[:, None], values[:1], np.nan) if n else np.full((len(t_query), values.shape[1]), np.nan)
     index = np.where(hit, 0, -1)
     return Resampled(out, np.where(hit, 0.0, np.nan), ~hit, np.zeros(len(t_query), bool), index, index)
 
 
-def _interpolate(values: np.ndarray, b: Bracket) -> np.ndarray:
-    v_left = values.take(b.left, axis=0)
-    # In place on the right samples: the same arithmetic as v_left + w * (v_right - v_left) with no
-    # further (Q, k) temporaries, whose allocation costs as much as the arithmetic on long episodes.
-    out = values.take(b.right, axis=0)
-    exact = np.flatnonzero(b.exact_right) if b.hits_right else None
-    hits = out[exact] if exact is not None else None  # an exact hit is the sample itself, to the bit
-    out -= v_left
-    out *= b.w[:, None]
-    out += v_left
-    if exact is not None:
-        out[exact] = hits
-    if b.padded:  # rows by number: a boolean mask over (Q, k) costs a pass of its own
-        out[np.flatnonzero(b.pad)] = np.nan
-    return out
+def _linear(t_src: np.ndarray, values: np.ndarray, t_query: np.ndarray,
+            around: Bracket | None) -> tuple[Bracket, np.ndarray]:
+    """The bracket and every column interpolated on it: one pass unless ``around`` was found before."""
+    if around is None:
+        arrays, out = kernels.linear(_stamps(t_src), values, _stamps(t_query))
+        return Bracket(*arrays), out
+    return around, kernels.interpolate(values, around.left, around.right, around.w, around.exact_right, around.pad)
 
 
 def resample_linear(t_src: np.ndarray, values: np.ndarray, t_query: np.ndarray) -> Resampled:
@@ -245,8 +107,8 @@ def resample_linear(t_src: np.ndarray, values: np.ndarray, t_query: np.ndarray) 
     values = _as_2d(values)
     if len(t_src) < 2:
         return _single_sample(t_src, values, t_query)
-    b = bracket(t_src, t_query)
-    return Resampled(_interpolate(values, b), b.age, b.pad, b.interpolated, b.index, b.neighbour)
+    b, out = _linear(t_src, values, t_query, None)
+    return Resampled(out, b.age, b.pad, b.interpolated, b.index, b.neighbour, b)
 
 
 def slerp(q0: np.ndarray, q1: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -271,20 +133,20 @@ def resample_linear_and_slerp(t_src: np.ndarray, values: np.ndarray | None, quat
 
     ``values`` (N, k) may be None when a stream carries rotations only; the returned Resampled's
     values are then empty (Q, 0). Each quaternion array (N, 4) comes back as (Q, 4). ``around``:
-    ``bracket(t_src, t_query)`` when a stream with the same stamps already found it.
+    the ``lookup`` of a stream with the same stamps resampled before; without it the bracket
+    (this result's ``lookup``) and the plain columns come from one pass.
     """
     plain = _as_2d(values) if values is not None else np.zeros((len(t_src), 0))
     if len(t_src) < 2:
         r = _single_sample(t_src, plain, t_query)
         return r, [_single_sample(t_src, _as_2d(q), t_query).values for q in quats]
-    b = around if around is not None else bracket(t_src, t_query)
+    b, out = _linear(t_src, plain, t_query, around)
     rotated = []
     for q in quats:
-        out = slerp(q.take(b.left, axis=0), q.take(b.right, axis=0), np.clip(b.w, 0.0, 1.0))
-        if b.padded:
-            out[b.pad] = np.nan
-        rotated.append(out)
-    return Resampled(_interpolate(plain, b), b.age, b.pad, b.interpolated, b.index, b.neighbour), rotated
+        turned = slerp(q.take(b.left, axis=0), q.take(b.right, axis=0), np.clip(b.w, 0.0, 1.0))
+        turned[b.pad] = np.nan
+        rotated.append(turned)
+    return Resampled(out, b.age, b.pad, b.interpolated, b.index, b.neighbour, b), rotated
 
 
 def resample_slerp(t_src: np.ndarray, quats: np.ndarray, t_query: np.ndarray) -> Resampled:
@@ -312,18 +174,9 @@ def resample_frame_hold(t_src: np.ndarray, t_query: np.ndarray, tolerance_s: flo
     stands in (and its age says so) instead of the next one, which would leak the future into a
     policy's observation.
     """
-    idx = last_at_or_before(t_src, t_query + tolerance_s)
-    pad = (idx < 0) | (t_query > t_src[-1] + tolerance_s)
-    if pad.any():
-        safe = np.maximum(idx, 0)  # searchsorted never passes the end
-        age = t_query - t_src.take(safe)
-        age[pad] = np.nan
-        index = np.where(pad, -1, safe)
-    else:
-        safe = index = idx
-        age = t_query - t_src.take(idx)
-    values = safe[:, None].astype(np.float64)
-    return Resampled(values, age, pad, np.zeros(len(t_query), bool), index)
+    rows, age, pad = kernels.frame_hold(_stamps(t_src), _stamps(t_query), float(tolerance_s))
+    return Resampled(rows[:, None].astype(np.float64), age, pad, np.zeros(len(t_query), bool),
+                     np.where(pad, -1, rows))
 
 
 def sample_masks(result: Resampled, repeated: np.ndarray, max_age_s: float, stale_age_s: float) -> dict:

@@ -40,9 +40,8 @@ from demogate.stage import atomic_outputs, load_params, run_stage
 from demogate.stream_health import stream_health
 from demogate.timeline import (
     Bracket,
+    HeldRows,
     Resampled,
-    bracket,
-    held_rows,
     repeated_mask,
     resample_frame_hold,
     resample_hold,
@@ -515,28 +514,23 @@ def resample_frames(s: PreparedStream, t: np.ndarray) -> tuple[np.ndarray, Resam
 
 
 class SharedLookups:
-    """The lookups of one episode's streams at its master frames, kept for the episode.
-
-    A stream whose stamps are another's (action.mapped and action.sent are published together)
-    reuses the other's lookup; one on the same sample grid as an earlier one (same length: the
-    100 Hz streams of one control loop) starts from its rows instead of searching afresh.
-    """
+    """The lookups of one episode's streams at its master frames, kept for the episode: a stream
+    whose stamps are another's (action.mapped and action.sent are published together) reuses the
+    other's instead of searching again."""
 
     def __init__(self) -> None:
-        self._found: list[tuple[object, np.ndarray, np.ndarray, object]] = []
+        self._found: list[tuple[type, np.ndarray, np.ndarray, object]] = []
 
-    def find(self, search, t_src: np.ndarray, t_query: np.ndarray):
-        """``search(t_src, t_query, guess)``, or what it gave before for the same stamps and queries."""
-        guess = None
-        for done, stamps, queries, found in self._found:
-            if queries is not t_query or len(stamps) != len(t_src):
-                continue
-            if done is search and stamps[0] == t_src[0] and stamps[-1] == t_src[-1] and np.array_equal(stamps, t_src):
+    def known(self, kind: type, t_src: np.ndarray, t_query: np.ndarray):
+        """The ``kind`` of lookup (HeldRows, Bracket) kept for these stamps and queries, or None."""
+        for found_kind, stamps, queries, found in self._found:
+            if (found_kind is kind and queries is t_query and len(stamps) == len(t_src)
+                    and stamps[0] == t_src[0] and stamps[-1] == t_src[-1] and np.array_equal(stamps, t_src)):
                 return found
-            guess = found.left if isinstance(found, Bracket) else found.index
-        found = search(t_src, t_query, guess)
-        self._found.append((search, t_src, t_query, found))
-        return found
+        return None
+
+    def keep(self, t_src: np.ndarray, t_query: np.ndarray, found) -> None:
+        self._found.append((type(found), t_src, t_query, found))
 
 
 def resample_values(s: PreparedStream, t: np.ndarray, method: str,
@@ -551,14 +545,17 @@ def resample_values(s: PreparedStream, t: np.ndarray, method: str,
     t_src = s.t_corrected
     rotations = [f for f, _ in s.float_fields if f.endswith("quat")] if method == "linear" else []
     if method == "hold":
-        result = resample_hold(t_src, s.float_values, t, lookups.find(held_rows, t_src, t))
+        found = lookups.known(HeldRows, t_src, t)
+        result = resample_hold(t_src, s.float_values, t, found)
         rotated = []
     else:
+        found = lookups.known(Bracket, t_src, t)
         kept = [s.float_values[:, cols] for f, cols in s.float_slices.items() if f not in rotations]
         plain = s.float_values if not rotations else (np.hstack(kept) if kept else None)
         result, rotated = resample_linear_and_slerp(
-            t_src, plain, [s.float_values[:, s.float_slices[f]] for f in rotations], t,
-            lookups.find(bracket, t_src, t) if len(t_src) >= 2 else None)
+            t_src, plain, [s.float_values[:, s.float_slices[f]] for f in rotations], t, found)
+    if found is None and result.lookup is not None:
+        lookups.keep(t_src, t, result.lookup)
     out, start = {}, 0
     for f, width in s.float_fields:
         if f in rotations:

@@ -2,12 +2,12 @@
 
 import numpy as np
 
-from demogate import timeline
 from demogate.timeline import (
     repeated_mask,
     resample_frame_hold,
     resample_hold,
     resample_linear,
+    resample_linear_and_slerp,
     resample_slerp,
     slerp,
 )
@@ -82,39 +82,33 @@ def _awkward_streams():
     q = np.concatenate([rng.uniform(t[0] - 0.1, t[-1] + 0.1, 2000), on, np.nextafter(on, np.inf),
                         np.nextafter(on, -np.inf), [t[0], t[-1], -np.inf, np.inf, t[0] - 1e-12]])
     yield t, np.sort(q)
-    yield t, q                                            # unsorted queries: slower, still exact
+    yield t, q                                            # unsorted queries: each search starts off the mark
     yield t[:2], np.sort(q)
     yield np.append(t, np.nan), np.sort(q)                # a NaN stamp: searchsorted orders it last
     yield t, np.append(np.sort(q), np.nan)                # a NaN query
-    yield t, np.sort(q)[::8]                              # few queries: searchsorted itself
-    assert len(q) >= timeline._GUESSED_SEARCH_MIN_QUERIES  # the others take the guessed search
+    yield t, np.sort(q)[::8]
 
 
-def test_search_finds_what_searchsorted_finds():
-    from demogate.timeline import last_at_or_before
-
+def test_hold_finds_what_searchsorted_finds():
     for t, q in _awkward_streams():
-        np.testing.assert_array_equal(last_at_or_before(t, q), np.searchsorted(t, q, side="right") - 1)
+        np.testing.assert_array_equal(resample_hold(t, np.zeros(len(t)), q).index,
+                                      np.searchsorted(t, q, side="right") - 1)
 
 
 def test_bracket_is_the_first_sample_at_or_after_t_and_the_one_before():
-    from demogate.timeline import bracket
-
     for t, q in _awkward_streams():
-        b = bracket(t, q)
+        b = resample_linear(t, np.zeros(len(t)), q).lookup
         right = np.clip(np.searchsorted(t, q, side="left"), 1, len(t) - 1)
         np.testing.assert_array_equal(b.right, right)
         np.testing.assert_array_equal(b.left, right - 1)
 
 
-def test_a_guess_from_a_neighbouring_stream_changes_nothing_but_the_work():
-    from demogate.timeline import bracket, held_rows
-
+def test_a_lookup_reused_by_a_stream_with_the_same_stamps_gives_its_own_values():
+    rng = np.random.default_rng(5)
     for t, q in _awkward_streams():
-        exact = np.searchsorted(t, q, side="right") - 1
-        rng = np.random.default_rng(3)
-        # right, shifted by a sample, off here and there, and wrong everywhere
-        for guess in (exact, exact + 1, exact + rng.integers(-2, 3, len(q)), rng.integers(-5, len(t) + 5, len(q))):
-            np.testing.assert_array_equal(timeline.last_at_or_before(t, q, guess), exact)
-            np.testing.assert_array_equal(held_rows(t, q, guess).index, held_rows(t, q).index)
-            np.testing.assert_array_equal(bracket(t, q, guess).left, bracket(t, q).left)
+        first, second = rng.normal(size=(len(t), 3)), rng.normal(size=(len(t), 2))
+        for resample in (resample_hold, lambda t, v, q, around=None: resample_linear_and_slerp(t, v, [], q, around)[0]):
+            shared = resample(t, second, q, resample(t, first, q).lookup)
+            own = resample(t, second, q)
+            for name in ("values", "age", "pad", "interpolated", "index", "neighbour"):
+                np.testing.assert_array_equal(getattr(shared, name), getattr(own, name), err_msg=name)

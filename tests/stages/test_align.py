@@ -23,7 +23,7 @@ from demogate.io import column_array, read_model, read_table
 from demogate.rawstore import RawStore
 from demogate.stage import load_params
 from schemas.aligned import MASK_KINDS, AlignedIndex
-from demogate.timeline import bracket, held_rows
+from demogate.timeline import Bracket, HeldRows, resample_hold, resample_linear
 from stages.align import AlignParams, SharedLookups, prepare_stream, synchronise_clocks
 from tests.helpers import compose_params, copy_project, run_stage
 
@@ -483,11 +483,6 @@ def test_an_episode_without_its_master_camera_is_listed_unaligned_and_split_reje
     assert "align:master_stream_missing" in excluded[victim["episode_uuid"]].reasons
 
 
-def _same_lookup(a, b) -> None:
-    for name, value in vars(a).items():
-        np.testing.assert_array_equal(value, vars(b)[name], err_msg=name)
-
-
 def test_streams_share_a_lookup_only_where_their_stamps_are_the_same():
     rng = np.random.default_rng(11)
     t_master = np.sort(rng.uniform(0.0, 60.0, 1500))
@@ -496,13 +491,16 @@ def test_streams_share_a_lookup_only_where_their_stamps_are_the_same():
     # The same loop's grid on another clock, two samples dropped (its rows shift there) and two more at the end.
     nearby = np.append(np.delete(published, [100, 2000]), published[-1] + [0.01, 0.02]) + 4e-4
     other = published[::2]                                  # another rate
+    shifted = published + 1e-6                              # the same length, every stamp a little later
     lookups = SharedLookups()
-    first = lookups.find(held_rows, published, t_master)
-    assert lookups.find(held_rows, same, t_master) is first
-    for search, stamps in ((bracket, published), (bracket, nearby), (held_rows, nearby), (held_rows, other)):
-        found = lookups.find(search, stamps, t_master)
-        assert found is not first
-        _same_lookup(found, search(stamps, t_master))
+    held = resample_hold(published, np.zeros(len(published)), t_master).lookup
+    between = resample_linear(published, np.zeros(len(published)), t_master).lookup
+    lookups.keep(published, t_master, held)
+    lookups.keep(published, t_master, between)
+    assert lookups.known(HeldRows, same, t_master) is held and lookups.known(Bracket, same, t_master) is between
+    assert lookups.known(HeldRows, published, t_master.copy()) is None  # other queries
+    for stamps in (nearby, other, shifted):
+        assert lookups.known(HeldRows, stamps, t_master) is None and lookups.known(Bracket, stamps, t_master) is None
 
 
 @pytest.mark.parametrize("kind,workers", [("process", 1), ("ray", 2)])
