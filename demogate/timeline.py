@@ -94,8 +94,9 @@ def _linear(t_src: np.ndarray, values: np.ndarray, t_query: np.ndarray,
             around: Bracket | None) -> tuple[Bracket, np.ndarray]:
     """The bracket and every column interpolated on it: one pass unless ``around`` was found before."""
     if around is None:
-        arrays, out = kernels.linear(_stamps(t_src), values, _stamps(t_query))
-        return Bracket(*arrays), out
+        (left, right, index, neighbour), (w, age), (pad, exact_left, exact_right, interpolated), out = \
+            kernels.linear(_stamps(t_src), values, _stamps(t_query))
+        return Bracket(left, right, w, pad, exact_left, exact_right, age, index, neighbour, interpolated), out
     return around, kernels.interpolate(values, around.left, around.right, around.w, around.exact_right, around.pad)
 
 
@@ -141,6 +142,7 @@ def resample_linear_and_slerp(t_src: np.ndarray, values: np.ndarray | None, quat
         r = _single_sample(t_src, plain, t_query)
         return r, [_single_sample(t_src, _as_2d(q), t_query).values for q in quats]
     b, out = _linear(t_src, plain, t_query, around)
+    # Rotations stay NumPy's on the kernel's bracket: its sin and arccos are not libm's to the last bit.
     rotated = []
     for q in quats:
         turned = slerp(q.take(b.left, axis=0), q.take(b.right, axis=0), np.clip(b.w, 0.0, 1.0))

@@ -179,22 +179,23 @@ def interpolate(values, left, right, w, exact_right, pad):
 @_compiled
 def linear(t_src, values, t_query):
     """Per query the two samples around it (``_bracket_one``) and every column interpolated there
-    (``_interpolate_one``), in one pass: (left, right, w, pad, exact_left, exact_right, age, index,
-    neighbour, interpolated), values."""
+    (``_interpolate_one``), in one pass. Returns rows (4, Q: left, right, index, neighbour), times
+    (2, Q: w, age), flags (4, Q: pad, exact_left, exact_right, interpolated) and the values: three
+    blocks rather than ten arrays, each of which costs a conversion back to Python."""
     n_query = len(t_query)
-    left, right, index, neighbour = (np.empty(n_query, np.intp), np.empty(n_query, np.intp),
-                                     np.empty(n_query, np.intp), np.empty(n_query, np.intp))
-    w, age = np.empty(n_query), np.empty(n_query)
-    pad, exact_left, exact_right, interpolated = (np.empty(n_query, np.bool_), np.empty(n_query, np.bool_),
-                                                  np.empty(n_query, np.bool_), np.empty(n_query, np.bool_))
+    rows = np.empty((4, n_query), np.intp)
+    times = np.empty((2, n_query))
+    flags = np.empty((4, n_query), np.bool_)
     out = np.empty((n_query, values.shape[1]))
     hint = 0
     for i in range(n_query):
-        (hint, left[i], right[i], w[i], pad[i], exact_left[i], exact_right[i], age[i], index[i], neighbour[i],
-         interpolated[i]) = _bracket_one(t_src, t_query[i], hint)
-        _interpolate_one(values, out, i, left[i], right[i], w[i], exact_right[i], pad[i])
-    arrays = (left, right, w, pad, exact_left, exact_right, age, index, neighbour, interpolated)
-    return arrays, out
+        (hint, left, right, w, pad, exact_left, exact_right, age, index, neighbour,
+         interpolated) = _bracket_one(t_src, t_query[i], hint)
+        rows[0, i], rows[1, i], rows[2, i], rows[3, i] = left, right, index, neighbour
+        times[0, i], times[1, i] = w, age
+        flags[0, i], flags[1, i], flags[2, i], flags[3, i] = pad, exact_left, exact_right, interpolated
+        _interpolate_one(values, out, i, left, right, w, exact_right, pad)
+    return rows, times, flags, out
 
 
 @_compiled

@@ -550,8 +550,10 @@ def resample_values(s: PreparedStream, t: np.ndarray, method: str,
         rotated = []
     else:
         found = lookups.known(Bracket, t_src, t)
-        kept = [s.float_values[:, cols] for f, cols in s.float_slices.items() if f not in rotations]
-        plain = s.float_values if not rotations else (np.hstack(kept) if kept else None)
+        plain = s.float_values
+        if rotations:
+            kept = [s.float_values[:, cols] for f, cols in s.float_slices.items() if f not in rotations]
+            plain = np.hstack(kept) if kept else None
         result, rotated = resample_linear_and_slerp(
             t_src, plain, [s.float_values[:, s.float_slices[f]] for f in rotations], t, found)
     if found is None and result.lookup is not None:

@@ -53,7 +53,7 @@ def test_linear_is_numpys_arithmetic_bit_for_bit():
     t = np.sort(np.concatenate([np.cumsum(rng.uniform(0.001, 0.02, 3000)), [0.5, 0.5, 0.5]]))
     values = rng.normal(size=(len(t), 5)) * 10.0 ** rng.integers(-6, 6, 5)
     q = np.sort(np.concatenate([rng.uniform(t[0] - 1.0, t[-1] + 1.0, 5000), t[::7], t[:: 11] + 1e-12]))
-    (left, right, w, pad, exact_left, exact_right, age, index, neighbour, interpolated), out = \
+    (left, right, index, neighbour), (w, age), (pad, exact_left, exact_right, interpolated), out = \
         kernels.linear(t, values, q)
     right_np = np.clip(np.searchsorted(t, q, side="left"), 1, len(t) - 1)
     np.testing.assert_array_equal(right, right_np)
@@ -85,7 +85,7 @@ def test_nan_stamps_and_queries_sort_last_as_in_searchsorted():
     q = np.array([0.05, np.nan, 0.15, 0.3])  # unsorted: a NaN in the middle
     index, _, _ = kernels.hold(t, np.zeros((4, 1)), q)
     np.testing.assert_array_equal(index, np.searchsorted(t, q, side="right") - 1)
-    (left, right, *_), _ = kernels.linear(t, np.zeros((4, 1)), q)
+    (left, right, *_), *_ = kernels.linear(t, np.zeros((4, 1)), q)
     np.testing.assert_array_equal(right, np.clip(np.searchsorted(t, q, side="left"), 1, 3))
 
 
