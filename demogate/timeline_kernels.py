@@ -20,7 +20,6 @@ from numba import njit
 EXACT_S = 1e-9
 
 
-
 def _jit(**options):
     """``njit`` without fastmath, cached on disk where numba finds a writable place for its cache
     (beside this module, ``NUMBA_CACHE_DIR``, the user's cache directory); a read-only checkout
@@ -46,20 +45,24 @@ def _before(a, b):
 
 
 @_inlined
-def _first(t, q, hint, after):
-    """The first row ``i`` where ``q`` sorts before ``t[i]`` (``after``: searchsorted side="right"),
-    or where ``t[i]`` does not sort before ``q`` (side="left"); ``len(t)`` if none.
+def _past(t, row, q, after):
+    """Row ``row`` is past ``q``: ``q`` sorts before ``t[row]`` (``after``, searchsorted side="right"),
+    or ``t[row]`` does not sort before ``q`` (side="left"). False then True along sorted stamps."""
+    return _before(q, t[row]) if after else not _before(t[row], q)
 
-    Gallops from ``hint`` (the previous query's answer) to bracket the answer, then bisects.
-    """
+
+@_inlined
+def _first(t, q, hint, after):
+    """The first row past ``q`` (see ``_past``), ``len(t)`` if none: galloping from ``hint`` (the
+    previous query's answer) until the answer is bracketed, then bisecting."""
     n = len(t)
     lo, hi = 0, n
     h = min(max(hint, 0), n)
-    if h < n and not (_before(q, t[h]) if after else not _before(t[h], q)):
+    if h < n and not _past(t, h, q, after):
         lo, step = h + 1, 1
         while h + step < n:
             probe = h + step
-            if _before(q, t[probe]) if after else not _before(t[probe], q):
+            if _past(t, probe, q, after):
                 hi = probe
                 break
             lo, step = probe + 1, 2 * step
@@ -67,13 +70,13 @@ def _first(t, q, hint, after):
         hi, step = h, 1
         while h - step >= 0:
             probe = h - step
-            if not (_before(q, t[probe]) if after else not _before(t[probe], q)):
+            if not _past(t, probe, q, after):
                 lo = probe + 1
                 break
             hi, step = probe, 2 * step
     while lo < hi:
         mid = (lo + hi) >> 1
-        if _before(q, t[mid]) if after else not _before(t[mid], q):
+        if _past(t, mid, q, after):
             hi = mid
         else:
             lo = mid + 1
