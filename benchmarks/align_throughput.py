@@ -12,8 +12,8 @@ columns read from the tables before either is timed), their outputs are compared
 and the ratio of their frame rates is printed.
 
 The kernels are compiled (or loaded from numba's cache) by one align pass over the first episode
-before anything is timed, and the time that took is printed: it is paid once per process, not per
-episode, and is not in the ratio.
+before anything is timed (in ``measure_throughput``), and the time that took is printed: it is
+paid once per process, not per episode, and is not in the ratio.
 
 Two lengths are measured: the recorded episodes as they are (the default run's are ~14 s), and
 minutes-long episodes made by concatenating each episode's recorded streams with themselves,
@@ -216,6 +216,11 @@ def measure_throughput(store, cfg, repeats: int, minutes: float | None) -> dict:
     """Both sides on every episode, best of ``repeats`` each (the host is shared: the minimum is the
     least disturbed run of each). ``minutes``: the lengthened episodes instead of the recorded ones."""
     frames, ref_s, vec_s, worst, lookups, copies = 0, 0.0, 0.0, 0.0, 0, 1
+    # Outside the timed region: align's kernels compile (or load from numba's cache) on their first call.
+    t_master, jobs = episode_streams(store, store.episode_uuids[0], cfg)
+    started = time.perf_counter()
+    align_side(jobs, t_master)
+    warm_s = time.perf_counter() - started
     for uuid in store.episode_uuids:
         t_master, jobs = episode_streams(store, uuid, cfg)
         if minutes:
@@ -232,7 +237,7 @@ def measure_throughput(store, cfg, repeats: int, minutes: float | None) -> dict:
     duration = frames / (1.0 / float(np.median(np.diff(t_master)))) / len(store.episode_uuids)
     return {"episodes": len(store.episode_uuids), "frames": frames, "lookups": lookups, "copies": copies,
             "episode_s": duration, "reference_s": ref_s, "align_s": vec_s, "ratio": ref_s / vec_s,
-            "max_abs_diff": worst}
+            "max_abs_diff": worst, "warm_s": warm_s}
 
 
 def measure_long_memory(store, cfg, minutes: float) -> tuple[float, int]:
@@ -312,11 +317,6 @@ def main() -> None:
     cfg = load_params(AlignParams, CHECKOUT / "params.yaml").align
     store = RawStore(project / "data/raw_store")
     registry = read_model(project / "data/calibration/registry.json", CalibrationRegistry)
-    t_master, jobs = episode_streams(store, store.episode_uuids[0], cfg)
-    started = time.perf_counter()
-    align_side(jobs, t_master)
-    print(f"align's kernels compiled or loaded from cache in {time.perf_counter() - started:.2f} s, "
-          "once, before the timed region")
     results = {"recorded": measure_throughput(store, cfg, args.repeats, None),
                # As many align runs on the long episodes: one takes milliseconds, and the first few after
                # the reference loop run on the caches and heap that loop left (up to 3x slower).
@@ -328,7 +328,9 @@ def main() -> None:
               f"master frames, {r['lookups']} quantity-frame lookups): reference loop "
               f"{r['frames'] / r['reference_s']:.0f} frames/s, align {r['frames'] / r['align_s']:.0f} frames/s "
               f"-> ratio {r['ratio']:.0f}x")
-        print(f"  agreement: max |reference - align| = {r['max_abs_diff']:.3g} over every value and age")
+        print(f"  agreement: max |reference - align| = {r['max_abs_diff']:.3g} over every value and age; "
+              f"align's first call (kernels compiled or loaded from cache, {r['warm_s']:.2f} s) ran before "
+              "the timed region")
     recorded, long = results["recorded"], results["long"]
     print(f"ratio on the recorded ~{recorded['episode_s']:.0f} s episodes {recorded['ratio']:.0f}x, on "
           f"~{long['episode_s'] / 60:.0f}-minute episodes {long['ratio']:.0f}x (target >= 100x: "
