@@ -332,9 +332,11 @@ def main() -> None:
               f"align's first call (kernels compiled or loaded from cache, {r['warm_s']:.2f} s) ran before "
               "the timed region")
     recorded, long = results["recorded"], results["long"]
-    print(f"ratio on the recorded ~{recorded['episode_s']:.0f} s episodes {recorded['ratio']:.0f}x, on "
-          f"~{long['episode_s'] / 60:.0f}-minute episodes {long['ratio']:.0f}x (target >= 100x: "
-          f"{'met at both lengths' if min(recorded['ratio'], long['ratio']) >= 100 else 'NOT met at both lengths'})")
+    def verdict(r):
+        return f"{r['ratio']:.0f}x ({'met' if r['ratio'] >= 100 else 'NOT met'})"
+
+    print(f"target >= 100x: on the recorded ~{recorded['episode_s']:.0f} s episodes {verdict(recorded)}, on "
+          f"~{long['episode_s'] / 60:.0f}-minute episodes {verdict(long)}")
     m = measure_memory(store, cfg, registry)
     mib = 1 / 2 ** 20
     print("peak traced memory per episode (align_episode, MiB): "
