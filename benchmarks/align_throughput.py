@@ -332,6 +332,7 @@ def main() -> None:
               f"align's first call (kernels compiled or loaded from cache, {r['warm_s']:.2f} s) ran before "
               "the timed region")
     recorded, long = results["recorded"], results["long"]
+
     def verdict(r):
         return f"{r['ratio']:.0f}x ({'met' if r['ratio'] >= 100 else 'NOT met'})"
 
