@@ -309,14 +309,19 @@ def train_act(
 def release_rows(full, selection: TargetSelection, positions: np.ndarray | None = None):
     """:func:`training_rows` over a demogate release: ``full`` is the dataset with every episode, and the
     result is indexed by the absolute ``index`` column (or by ``positions`` into it, for a subset)."""
+    authority, masks = _release_columns(full, selection)
+    at = slice(None) if positions is None else positions
+    return training_rows(authority[at], {s: m[at] for s, m in masks.items()}, selection=selection)
+
+
+def _release_columns(full, selection: TargetSelection) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The authority codes and the selection's stream masks of every row, ordered by the absolute ``index``."""
     streams = [selection.action_stream, *selection.observation_streams]
     if missing := [k for k in [AUTHORITY_KEY, *map(mask_key, streams)] if k not in full.meta.features]:
         raise ValueError(f"train.targets needs release columns {missing}, which the dataset lacks")
     cols = read_columns(full, ["index", AUTHORITY_KEY, *map(mask_key, streams)])
     at = np.argsort(cols["index"].reshape(-1))
-    if positions is not None:
-        at = at[positions]
-    return training_rows(cols[AUTHORITY_KEY][at], {s: cols[mask_key(s)][at] for s in streams}, selection=selection)
+    return cols[AUTHORITY_KEY][at], {s: cols[mask_key(s)][at] for s in streams}
 
 
 def _authority_aware(dataset, full, cfg: ACTTrainConfig, chunk_size: int):
@@ -326,12 +331,14 @@ def _authority_aware(dataset, full, cfg: ACTTrainConfig, chunk_size: int):
     """
     import torch
 
-    every_row = release_rows(full, cfg.targets)
+    authority, masks = _release_columns(full, cfg.targets)  # read once, judged for every row and the train view
+    every_row = training_rows(authority, masks, selection=cfg.targets)
     train_index = read_columns(dataset, ["index"])["index"].reshape(-1)  # in the train view's own order
     allowed = np.flatnonzero(every_row.sample[train_index])
     if len(allowed) == 0:
         raise ValueError("train.targets leaves no training sample: every row is masked")
-    train_rows = release_rows(full, cfg.targets, positions=train_index)  # what this checkpoint saw
+    train_rows = training_rows(authority[train_index], {s: m[train_index] for s, m in masks.items()},
+                               selection=cfg.targets)  # what this checkpoint saw
     sampler = torch.utils.data.SubsetRandomSampler(allowed.tolist(),
                                                    generator=torch.Generator().manual_seed(cfg.seed))
     return MaskedTargets(dataset, every_row.target, chunk_size), sampler, train_rows.summary()

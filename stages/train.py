@@ -80,10 +80,9 @@ def verify_stats_file(manifest: ReleaseManifest, name: str) -> None:
                                f"{str(frozen.train_stats_sha256)[:12]}", field="train_stats_sha256")
 
 
-def train_split(manifest: ReleaseManifest, name: str, cfg: TrainConfig, out_dir: Path, step_offset: int,
-                total_steps: int):
-    split = release_split(manifest, name)
-    verify_stats_file(manifest, name)
+def train_split(manifest: ReleaseManifest, name: str, split: SplitManifest, cfg: TrainConfig, out_dir: Path,
+                step_offset: int, total_steps: int):
+    """``split`` has passed :func:`release_split` and its statistics :func:`verify_stats_file`."""
     by_uuid = {e.episode_uuid: e.lerobot_index for e in manifest.episodes}
     indices = sorted(by_uuid[u] for u in split.train)
     dataset_root = RELEASE / manifest.dataset_dir
@@ -107,13 +106,14 @@ def train(params: TrainParams, models: Path, plots: Path) -> TrainMetrics:
     manifest = read_model(RELEASE / "manifest.json", ReleaseManifest)
     if not read_model(GATE_E, GateReport).passed:
         raise InputError(GATE_E, "release candidate did not pass gate E", field="passed")
+    splits = {}
     for name in cfg.splits:  # every refusal before the first step, so a bad split costs no training time
-        release_split(manifest, name)
+        splits[name] = release_split(manifest, name)
         verify_stats_file(manifest, name)
     plots.mkdir(parents=True, exist_ok=True)
     by_split = {}
     for i, name in enumerate(cfg.splits):
-        result = train_split(manifest, name, cfg, checkpoint_dir(models, name), i * cfg.steps,
+        result = train_split(manifest, name, splits[name], cfg, checkpoint_dir(models, name), i * cfg.steps,
                              len(cfg.splits) * cfg.steps)
         rows = result.rows
         by_split[name] = SplitTrainMetrics(
