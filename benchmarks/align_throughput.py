@@ -3,10 +3,9 @@
 The reference does what seed 001's scripts do: for every master frame and every quantity, a
 binary search (``bisect``) for the bracketing samples, then linear interpolation (slerp for a
 rotation that is interpolated, a hold for commands, a frame pick for cameras) in Python. Align
-resamples each stream in one compiled pass over all frames and all its columns
-(``demogate.timeline_kernels``, through ``stages.align.resample_values`` / ``resample_frames``: the
-functions align's resample_stream itself calls, with the episode's ``SharedLookups`` as
-align_episode passes it: streams with the same stamps share a lookup). Both run here on the same
+resamples every stream of an episode in one compiled call, one pass per stream over all frames
+and all its columns (``demogate.timeline_kernels``, through ``stages.align.resample_episode``:
+the function align_episode itself calls). Both run here on the same
 prepared streams (probe offsets, clock-jump and cross-correlation corrections already applied;
 columns read from the tables before either is timed), their outputs are compared value by value,
 and the ratio of their frame rates is printed.
@@ -162,19 +161,11 @@ def lengthen(t_master: np.ndarray, jobs: list[Job], minutes: float) -> tuple[np.
     return repeat_times(t_master), long_jobs, copies
 
 
-def align_side(jobs: list[Job], t_master: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-    """What align runs per stream: one lookup, every column (streams with the same stamps share the
-    episode's lookup, as in align_episode); cameras give the frame shown."""
-    from stages.align import SharedLookups, resample_frames, resample_values
+def align_side(jobs: list[Job], t_master: np.ndarray) -> list[tuple[dict, object]]:
+    """What align_episode runs: every stream of the episode resampled in one call, every column of each."""
+    from stages.align import resample_episode
 
-    out, lookups = [], SharedLookups()
-    for j in jobs:
-        if j.method == "frame_hold":
-            frame_index, r = resample_frames(j.stream, t_master)
-            out.append(({"frame_index": frame_index}, r))
-        else:
-            out.append(resample_values(j.stream, t_master, j.method, lookups))
-    return out
+    return resample_episode([j.stream for j in jobs], t_master)
 
 
 def reference_side(jobs: list[Job], frame_times: list[float], times: list[list[float]]):

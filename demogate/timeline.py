@@ -3,21 +3,24 @@
 Every function takes source event times (already on the episode timeline, sorted) and
 query times and returns, per query, the value, the signed age ``dt = t - t_event``
 of the sample it rests on, and which query times lie outside the source span
-(``pad``). Nothing here invents values outside that span. Each stream is one compiled
-pass over all query times (``demogate.timeline_kernels``): the rows of ``searchsorted``,
-each found from the previous query's, and the values held or interpolated in the same loop.
+(``pad``). Nothing here invents values outside that span. An episode's streams are one
+compiled call (``demogate.timeline_kernels``), one pass per stream over all query times: the
+rows of ``searchsorted``, each found from the previous query's, and the values held or
+interpolated in the same loop.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from demogate import timeline_kernels as kernels
 
 
-@dataclass
+@dataclass(slots=True)
 class Resampled:
     values: np.ndarray       # (Q, k); NaN where pad
     age: np.ndarray          # (Q,) seconds; NaN where pad
@@ -25,7 +28,12 @@ class Resampled:
     interpolated: np.ndarray  # (Q,) value synthesised between two samples
     index: np.ndarray        # (Q,) source row the value rests on (-1 where pad)
     neighbour: np.ndarray | None = None  # (Q,) the other source row an interpolated value uses
-    lookup: "HeldRows | Bracket | None" = None  # the search it rests on, reusable by a stream with the same stamps
+    # Linear only: the samples around each query (the right one the first at or after t, as
+    # ``searchsorted`` side="left" finds it, kept in rows 1 .. n - 1; the left one before it) and
+    # the right one's weight: what a slerp of the same stream's rotations needs.
+    left: np.ndarray | None = None
+    right: np.ndarray | None = None
+    w: np.ndarray | None = None
 
 
 def _stamps(t: np.ndarray) -> np.ndarray:
@@ -37,79 +45,64 @@ def _as_2d(values: np.ndarray) -> np.ndarray:
     return values[:, None] if values.ndim == 1 else values
 
 
-@dataclass
-class HeldRows:
-    """Where a zero-order hold finds each query in one stream's stamps (``searchsorted`` side="right",
-    minus one): reusable by every stream with the same stamps."""
+class Source(NamedTuple):
+    """One stream to resample: its sorted stamps on the episode timeline and how."""
 
-    index: np.ndarray        # (Q,) the latest sample at or before t (-1 where pad)
-    pad: np.ndarray
-    age: np.ndarray          # NaN where pad
+    method: str                       # hold | linear | frame_hold
+    t: np.ndarray
+    values: np.ndarray | None = None  # (N, k) or (N,) float columns; None for frames (a row is picked)
+    tolerance_s: float = 0.0          # frame_hold: how long after t a frame may have been exposed
 
 
-def resample_hold(t_src: np.ndarray, values: np.ndarray, t_query: np.ndarray,
-                  rows: HeldRows | None = None) -> Resampled:
-    """Zero-order hold: the latest sample at or before t (commands stay in force until replaced).
+_METHOD_CODES = {"hold": kernels.HOLD, "linear": kernels.LINEAR, "frame_hold": kernels.FRAME}
+_NO_COLUMNS = np.empty((0, 0))
 
-    ``rows``: the ``lookup`` of a stream with the same stamps resampled before; without it the
-    lookup (this result's ``lookup``) and the values come from one pass.
+
+def resample_streams(sources: Sequence[Source], t_query: np.ndarray) -> list[Resampled]:
+    """Every source at the same query times in one compiled call (``kernels.resample_streams``):
+
+    - hold: the latest sample at or before t (commands stay in force until replaced);
+    - linear: between the two samples around t, a query within 1 ns of a sample taking that sample
+      as it is (not interpolated); age is that of the older one (conservative). With fewer than two
+      samples only an exact hit has a value;
+    - frame_hold: the latest frame exposed no later than ``t + tolerance_s``, never a frame from
+      the future. With equal-rate cameras the frame of the same instant sits within a residual
+      clock error of t, so a tolerance of half a frame period picks it; when that frame was lost,
+      the previous one stands in (and its age says so) instead of the next one, which would leak
+      the future into a policy's observation. It has no values (Q, 0): the row shown is its index.
+
+    One call for an episode's streams, not one per stream: the conversions of arguments and
+    results, not the arithmetic, are what a short episode's streams cost.
     """
-    values = _as_2d(values)
-    if rows is None:
-        index, age, out = kernels.hold(_stamps(t_src), values, _stamps(t_query))
-        rows = HeldRows(index, index < 0, age)
-    else:
-        out = kernels.gather_held(values, rows.index)
-    return Resampled(out, rows.age, rows.pad, np.zeros(len(t_query), bool), rows.index, rows.index, rows)
+    stamps = tuple(_stamps(s.t) for s in sources)
+    blocks = tuple(_NO_COLUMNS if s.values is None else _as_2d(s.values) for s in sources)
+    methods = np.array([_METHOD_CODES[s.method] for s in sources], np.intp)
+    tolerances = np.array([s.tolerance_s for s in sources], np.float64)
+    rows, times, flags, out = kernels.resample_streams(stamps, blocks, methods, tolerances, _stamps(t_query))
+    none_interpolated = np.zeros(len(t_query), bool)
+    none_interpolated.flags.writeable = False  # shared by every held stream's result
+    results, start, n_query = [], 0, len(t_query)
+    for k, source in enumerate(sources):
+        index = rows[k, 2]
+        width = blocks[k].shape[1]  # a frame has none: the row it shows is its index
+        end = start + n_query * width
+        values, start = out[start:end].reshape(n_query, width), end
+        if source.method == "linear" and len(source.t) >= 2:
+            results.append(Resampled(values, times[k, 1], flags[k, 0], flags[k, 1], index, rows[k, 3],
+                                     rows[k, 0], rows[k, 1], times[k, 0]))
+        else:
+            results.append(Resampled(values, times[k, 1], flags[k, 0], none_interpolated, index, index))
+    return results
 
 
-@dataclass
-class Bracket:
-    """The two samples around every query: the right one is the first at or after t (``searchsorted``
-    side="left"), the left one the sample before it, both kept inside the stream (right in rows
-    1 .. n - 1). Reusable by every stream with the same stamps."""
-
-    left: np.ndarray
-    right: np.ndarray
-    w: np.ndarray            # weight of the right sample
-    pad: np.ndarray
-    exact_left: np.ndarray   # within 1 ns of a sample: that sample as it is, not interpolated
-    exact_right: np.ndarray
-    age: np.ndarray          # t - t_event of the sample the value rests on (NaN where pad)
-    index: np.ndarray        # that sample's row (-1 where pad)
-    neighbour: np.ndarray    # the other row an interpolated value uses
-    interpolated: np.ndarray
-
-
-def _single_sample(t_src: np.ndarray, values: np.ndarray, t_query: np.ndarray) -> Resampled:
-    """Nothing to interpolate between: only an exact hit has a value."""
-    n = len(t_src)
-    hit = np.abs(t_query - t_src[0]) <= kernels.EXACT_S if n else np.zeros(len(t_query), bool)
-    out = np.where(hit[:, None], values[:1], np.nan) if n else np.full((len(t_query), values.shape[1]), np.nan)
-    index = np.where(hit, 0, -1)
-    return Resampled(out, np.where(hit, 0.0, np.nan), ~hit, np.zeros(len(t_query), bool), index, index)
-
-
-def _linear(t_src: np.ndarray, values: np.ndarray, t_query: np.ndarray,
-            around: Bracket | None) -> tuple[Bracket, np.ndarray]:
-    """The bracket and every column interpolated on it: one pass unless ``around`` was found before."""
-    if around is None:
-        (left, right, index, neighbour), (w, age), (pad, exact_left, exact_right, interpolated), out = \
-            kernels.linear(_stamps(t_src), values, _stamps(t_query))
-        return Bracket(left, right, w, pad, exact_left, exact_right, age, index, neighbour, interpolated), out
-    return around, kernels.interpolate(values, around.left, around.right, around.w, around.exact_right, around.pad)
+def resample_hold(t_src: np.ndarray, values: np.ndarray, t_query: np.ndarray) -> Resampled:
+    """Zero-order hold of one stream (see ``resample_streams``)."""
+    return resample_streams([Source("hold", t_src, values)], t_query)[0]
 
 
 def resample_linear(t_src: np.ndarray, values: np.ndarray, t_query: np.ndarray) -> Resampled:
-    """Linear interpolation between the bracketing samples; age is that of the older one (conservative).
-
-    A query within 1 ns of a sample takes that sample as it is (not interpolated).
-    """
-    values = _as_2d(values)
-    if len(t_src) < 2:
-        return _single_sample(t_src, values, t_query)
-    b, out = _linear(t_src, values, t_query, None)
-    return Resampled(out, b.age, b.pad, b.interpolated, b.index, b.neighbour, b)
+    """Linear interpolation of one stream (see ``resample_streams``)."""
+    return resample_streams([Source("linear", t_src, values)], t_query)[0]
 
 
 def slerp(q0: np.ndarray, q1: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -128,32 +121,35 @@ def slerp(q0: np.ndarray, q1: np.ndarray, w: np.ndarray) -> np.ndarray:
     return out / np.linalg.norm(out, axis=-1, keepdims=True)
 
 
+def slerp_on(result: Resampled, quats: np.ndarray) -> np.ndarray:
+    """Unit quaternions (N, 4) of a linearly resampled stream slerped on its bracket: (Q, 4), NaN where pad.
+
+    Rotations stay NumPy's rather than the kernel's: its sin and arccos are not libm's to the last bit.
+    """
+    if len(quats) == 0:
+        return np.full((len(result.pad), quats.shape[1]), np.nan)
+    if result.left is None:  # fewer than two samples: only an exact hit, which takes the sample as it is
+        return np.where(result.pad[:, None], np.nan, quats.take(np.maximum(result.index, 0), axis=0))
+    turned = slerp(quats.take(result.left, axis=0), quats.take(result.right, axis=0), np.clip(result.w, 0.0, 1.0))
+    turned[result.pad] = np.nan
+    return turned
+
+
 def resample_linear_and_slerp(t_src: np.ndarray, values: np.ndarray | None, quats: list[np.ndarray],
-                              t_query: np.ndarray, around: Bracket | None = None) -> tuple[Resampled, list[np.ndarray]]:
+                              t_query: np.ndarray) -> tuple[Resampled, list[np.ndarray]]:
     """Plain columns interpolated linearly and unit quaternions slerped, all on one lookup.
 
     ``values`` (N, k) may be None when a stream carries rotations only; the returned Resampled's
-    values are then empty (Q, 0). Each quaternion array (N, 4) comes back as (Q, 4). ``around``:
-    the ``lookup`` of a stream with the same stamps resampled before; without it the bracket
-    (this result's ``lookup``) and the plain columns come from one pass.
+    values are then empty (Q, 0). Each quaternion array (N, 4) comes back as (Q, 4).
     """
     plain = _as_2d(values) if values is not None else np.zeros((len(t_src), 0))
-    if len(t_src) < 2:
-        r = _single_sample(t_src, plain, t_query)
-        return r, [_single_sample(t_src, _as_2d(q), t_query).values for q in quats]
-    b, out = _linear(t_src, plain, t_query, around)
-    # Rotations stay NumPy's on the kernel's bracket: its sin and arccos are not libm's to the last bit.
-    rotated = []
-    for q in quats:
-        turned = slerp(q.take(b.left, axis=0), q.take(b.right, axis=0), np.clip(b.w, 0.0, 1.0))
-        turned[b.pad] = np.nan
-        rotated.append(turned)
-    return Resampled(out, b.age, b.pad, b.interpolated, b.index, b.neighbour, b), rotated
+    r = resample_linear(t_src, plain, t_query)
+    return r, [slerp_on(r, _as_2d(q)) for q in quats]
 
 
 def resample_slerp(t_src: np.ndarray, quats: np.ndarray, t_query: np.ndarray) -> Resampled:
     r, (out,) = resample_linear_and_slerp(t_src, None, [quats], t_query)
-    return Resampled(out, r.age, r.pad, r.interpolated, r.index, r.neighbour)
+    return Resampled(out, r.age, r.pad, r.interpolated, r.index, r.neighbour, r.left, r.right, r.w)
 
 
 def resample_nearest(t_src: np.ndarray, t_query: np.ndarray) -> Resampled:
@@ -169,16 +165,8 @@ def resample_nearest(t_src: np.ndarray, t_query: np.ndarray) -> Resampled:
 
 
 def resample_frame_hold(t_src: np.ndarray, t_query: np.ndarray, tolerance_s: float) -> Resampled:
-    """The latest frame exposed no later than ``t + tolerance_s``: never a frame from the future.
-
-    With equal-rate cameras the frame of the same instant sits within a residual clock error of
-    t, so a tolerance of half a frame period picks it; when that frame was lost, the previous one
-    stands in (and its age says so) instead of the next one, which would leak the future into a
-    policy's observation.
-    """
-    rows, age, pad = kernels.frame_hold(_stamps(t_src), _stamps(t_query), float(tolerance_s))
-    return Resampled(rows[:, None].astype(np.float64), age, pad, np.zeros(len(t_query), bool),
-                     np.where(pad, -1, rows))
+    """The latest frame exposed no later than ``t + tolerance_s`` (see ``resample_streams``)."""
+    return resample_streams([Source("frame_hold", t_src, None, float(tolerance_s))], t_query)[0]
 
 
 def sample_masks(result: Resampled, repeated: np.ndarray, max_age_s: float, stale_age_s: float) -> dict:

@@ -1,4 +1,4 @@
-"""Compiled per-stream passes behind ``demogate.timeline``: one loop over the query times per stream.
+"""Compiled resampling behind ``demogate.timeline``: every stream of an episode in one call, one loop over the query times per stream.
 
 Each query's search starts from the previous query's row (galloping, then bisecting), so sorted
 queries such as master frames cost a step or two each, and unsorted ones stay exact. Rows are
@@ -18,6 +18,8 @@ from numba import njit
 
 # A query within this of a sample takes that sample as it is, not a value between two.
 EXACT_S = 1e-9
+# Rows a search walks from its predicted row before it gallops instead (``_next``).
+PREDICTED_WALK = 4
 
 
 def _jit(**options):
@@ -83,60 +85,54 @@ def _first(t, q, hint, after):
     return lo
 
 
+# How a stream is resampled (``resample_streams``'s ``methods``).
+HOLD = 0    # the latest sample at or before t (commands stay in force until replaced)
+LINEAR = 1  # between the two samples around t
+FRAME = 2   # the latest frame exposed no later than t + the stream's tolerance
+
+
 @_inlined
-def _copy_row(values, row, out, i):
+def _next(t, q, previous, advance, after):
+    """The first row past ``q`` (see ``_past``), where the previous query's answer was ``previous``
+    and the answer before that ``advance`` rows earlier. Streams arrive at a steady rate, so sorted
+    queries such as master frames advance by about the same number of rows each time: the search
+    starts at the predicted row and walks a few rows back or forth (two or three comparisons where
+    galloping from the previous answer takes five or six), then gallops from where the walk stopped."""
+    n = len(t)
+    h = min(max(previous + advance, 0), n)
+    steps = 0
+    while h > 0 and steps < PREDICTED_WALK and _past(t, h - 1, q, after):
+        h -= 1
+        steps += 1
+    if steps == 0:
+        while h < n and steps < PREDICTED_WALK and not _past(t, h, q, after):
+            h += 1
+            steps += 1
+    if steps < PREDICTED_WALK:
+        return h
+    return _first(t, q, h, after)
+
+
+@_inlined
+def _copy_row(values, row, out, at):
     for c in range(values.shape[1]):
-        out[i, c] = values[row, c]
+        out[at + c] = values[row, c]
 
 
 @_inlined
-def _nan_row(out, i):
-    for c in range(out.shape[1]):
-        out[i, c] = np.nan
-
-
-@_compiled
-def gather_held(values, index):
-    """Each query's held row of ``values`` (N, k); NaN rows where the index is -1."""
-    out = np.empty((len(index), values.shape[1]))
-    for i in range(len(index)):
-        if index[i] < 0:
-            _nan_row(out, i)
-        else:
-            _copy_row(values, index[i], out, i)
-    return out
-
-
-@_compiled
-def hold(t_src, values, t_query):
-    """Zero-order hold: per query the latest row at or before it (``searchsorted`` side="right",
-    minus one: -1 before the first), the age ``t - t_src[row]`` and the row's values, NaN there."""
-    n_query = len(t_query)
-    index = np.empty(n_query, np.intp)
-    age = np.empty(n_query)
-    out = np.empty((n_query, values.shape[1]))
-    hint = 0
-    for i in range(n_query):
-        hint = _first(t_src, t_query[i], hint, True)
-        row = hint - 1
-        index[i] = row
-        if row < 0:
-            age[i] = np.nan
-            _nan_row(out, i)
-        else:
-            age[i] = t_query[i] - t_src[row]
-            _copy_row(values, row, out, i)
-    return index, age, out
+def _nan_row(out, at, width):
+    for c in range(width):
+        out[at + c] = np.nan
 
 
 @_inlined
-def _bracket_one(t_src, t, hint):
+def _bracket_one(t_src, t, previous, advance):
     """Query ``t``: the first sample at or after it (kept in rows 1 .. n - 1) and the one before it,
     the right sample's weight, and where the value rests. Scalars only: arrays handed to a helper
     per query cost a reference count each. Returns (search row, left, right, w, pad, exact_left,
     exact_right, age, index, neighbour, interpolated)."""
     n = len(t_src)
-    found = _first(t_src, t, hint, False)
+    found = _next(t_src, t, previous, advance, False)
     right = min(max(found, 1), n - 1)
     left = right - 1
     since_left = t - t_src[left]
@@ -157,65 +153,97 @@ def _bracket_one(t_src, t, hint):
 
 
 @_inlined
-def _interpolate_one(values, out, i, lo, r, w, on_right, outside):
-    """Row ``i`` of the interpolated block: NaN outside the span, the right sample itself on its
-    stamp, else ``(v_right - v_left) * w + v_left`` per column, in that order."""
+def _interpolate_one(values, out, at, lo, r, w, on_right, outside):
+    """One query's interpolated row, written from ``out[at]`` on: NaN outside the span, the right
+    sample itself on its stamp, else ``(v_right - v_left) * w + v_left`` per column, in that order."""
     if outside:
-        _nan_row(out, i)
+        _nan_row(out, at, values.shape[1])
     elif on_right:
-        _copy_row(values, r, out, i)
+        _copy_row(values, r, out, at)
     else:
         for c in range(values.shape[1]):
             v_left = values[lo, c]
-            out[i, c] = (values[r, c] - v_left) * w + v_left
+            out[at + c] = (values[r, c] - v_left) * w + v_left
 
 
-@_compiled
-def interpolate(values, left, right, w, exact_right, pad):
-    """Every column of ``values`` (N, k) at a bracket found before (see ``_interpolate_one``)."""
-    out = np.empty((len(left), values.shape[1]))
-    for i in range(len(left)):
-        _interpolate_one(values, out, i, left[i], right[i], w[i], exact_right[i], pad[i])
-    return out
+@_inlined
+def _linear_stream(t_src, values, t_query, s, rows, times, flags, out, start):
+    """A stream of two samples or more, interpolated: every field of the blocks."""
+    found, advance = 0, 0
+    for i in range(len(t_query)):
+        (row, left, right, w, pad, exact_left, exact_right, age, index, neighbour,
+         interpolated) = _bracket_one(t_src, t_query[i], found, advance)
+        found, advance = row, row - found
+        rows[s, 0, i], rows[s, 1, i], rows[s, 2, i], rows[s, 3, i] = left, right, index, neighbour
+        times[s, 0, i], times[s, 1, i] = w, age
+        flags[s, 0, i], flags[s, 1, i] = pad, interpolated
+        _interpolate_one(values, out, start + i * values.shape[1], left, right, w, exact_right, pad)
 
 
-@_compiled
-def linear(t_src, values, t_query):
-    """Per query the two samples around it (``_bracket_one``) and every column interpolated there
-    (``_interpolate_one``), in one pass. Returns rows (4, Q: left, right, index, neighbour), times
-    (2, Q: w, age), flags (4, Q: pad, exact_left, exact_right, interpolated) and the values: three
-    blocks rather than ten arrays, each of which costs a conversion back to Python."""
-    n_query = len(t_query)
-    rows = np.empty((4, n_query), np.intp)
-    times = np.empty((2, n_query))
-    flags = np.empty((4, n_query), np.bool_)
-    out = np.empty((n_query, values.shape[1]))
-    hint = 0
-    for i in range(n_query):
-        (hint, left, right, w, pad, exact_left, exact_right, age, index, neighbour,
-         interpolated) = _bracket_one(t_src, t_query[i], hint)
-        rows[0, i], rows[1, i], rows[2, i], rows[3, i] = left, right, index, neighbour
-        times[0, i], times[1, i] = w, age
-        flags[0, i], flags[1, i], flags[2, i], flags[3, i] = pad, exact_left, exact_right, interpolated
-        _interpolate_one(values, out, i, left, right, w, exact_right, pad)
-    return rows, times, flags, out
-
-
-@_compiled
-def frame_hold(t_src, t_query, tolerance_s):
-    """The latest frame exposed no later than ``t + tolerance_s``: (row, 0 where pad), age (NaN
-    where pad), pad (before the first frame, or more than the tolerance after the last)."""
-    n, n_query = len(t_src), len(t_query)
-    rows = np.empty(n_query, np.intp)
-    age = np.empty(n_query)
-    pad = np.empty(n_query, np.bool_)
-    hint = 0
-    for i in range(n_query):
+@_inlined
+def _held_stream(t_src, values, method, tolerance_s, t_query, s, rows, times, flags, out, start):
+    """A stream whose value at t is one sample's (hold, frame, or linear with fewer than two
+    samples): its row, age and pad (its other fields of the blocks are not written: its rows are
+    all the row, its w 0, and none of its values is interpolated)."""
+    n, width = len(t_src), values.shape[1]
+    found, advance = 0, 0
+    for i in range(len(t_query)):
         t = t_query[i]
-        hint = _first(t_src, t + tolerance_s, hint, True)
-        row = hint - 1
-        outside = row < 0 or t > t_src[n - 1] + tolerance_s
-        rows[i] = max(row, 0)
-        pad[i] = outside
-        age[i] = np.nan if outside else t - t_src[row]
-    return rows, age, pad
+        if method == HOLD:
+            row = _next(t_src, t, found, advance, True)
+            found, advance = row, row - found
+            row -= 1
+            pad = row < 0
+        elif method == FRAME:
+            row = _next(t_src, t + tolerance_s, found, advance, True)
+            found, advance = row, row - found
+            row -= 1
+            pad = row < 0 or t > t_src[n - 1] + tolerance_s
+        else:  # linear over one sample or none: nothing to interpolate between, only an exact hit
+            row = 0 if n == 1 and abs(t - t_src[0]) <= EXACT_S else -1
+            pad = row < 0
+        rows[s, 2, i] = -1 if pad else row
+        flags[s, 0, i] = pad
+        if pad:
+            times[s, 1, i] = np.nan
+            _nan_row(out, start + i * width, width)
+        else:
+            times[s, 1, i] = t - t_src[row]
+            _copy_row(values, row, out, start + i * width)
+
+
+@_compiled
+def resample_streams(stamps, values, methods, tolerances, t_query):
+    """Every stream of an episode at the same query times, in one call (one conversion of the
+    arguments and results, not one per stream).
+
+    ``stamps``: a tuple of the streams' sorted stamps; ``values``: a tuple of their float columns,
+    (N_s, k_s) each ((0, 0) where there are none, as for frames); ``methods``: HOLD, LINEAR or FRAME
+    per stream; ``tolerances``: seconds, used by FRAME. Returns
+
+    - rows (S, 4, Q): left, right, index, neighbour. Index is the row the value rests on (-1 where
+      pad); a LINEAR bracket's left and right stay inside the stream, and neighbour is the other
+      row an interpolated value uses. A held stream (HOLD, FRAME, LINEAR over fewer than two
+      samples) writes only its index;
+    - times (S, 2, Q): w (the right sample's weight; LINEAR only) and age (NaN where pad);
+    - flags (S, 2, Q): pad and interpolated (LINEAR only: a held stream interpolates nothing);
+    - the values, flat: stream s's (Q, k_s) block, row by row, after the previous stream's (each
+      stream's block contiguous, so each pass writes its own memory, not a stripe of a wide block
+      that every stream's pass walks again), NaN where pad.
+    """
+    n_streams, n_query = len(stamps), len(t_query)
+    width = 0
+    for s in range(n_streams):
+        width += values[s].shape[1]
+    rows = np.empty((n_streams, 4, n_query), np.intp)
+    times = np.empty((n_streams, 2, n_query))
+    flags = np.empty((n_streams, 2, n_query), np.bool_)
+    out = np.empty(n_query * width)
+    start = 0
+    for s in range(n_streams):
+        if methods[s] == LINEAR and len(stamps[s]) >= 2:
+            _linear_stream(stamps[s], values[s], t_query, s, rows, times, flags, out, start)
+        else:
+            _held_stream(stamps[s], values[s], methods[s], tolerances[s], t_query, s, rows, times, flags, out, start)
+        start += n_query * values[s].shape[1]
+    return rows, times, flags, out

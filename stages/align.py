@@ -38,16 +38,7 @@ from demogate.io import column_array, read_model, read_table, write_json, write_
 from demogate.rawstore import RawStore
 from demogate.stage import atomic_outputs, load_params, run_stage
 from demogate.stream_health import stream_health
-from demogate.timeline import (
-    Bracket,
-    HeldRows,
-    Resampled,
-    repeated_mask,
-    resample_frame_hold,
-    resample_hold,
-    resample_linear_and_slerp,
-    sample_masks,
-)
+from demogate.timeline import Resampled, Source, repeated_mask, resample_streams, sample_masks, slerp_on
 from demogate.video import VideoError, decode_video
 from schemas.aligned import (
     MASK_KINDS,
@@ -263,6 +254,7 @@ class PreparedStream:
     steps: list[cs.ClockStep]
     steps_corrected: bool
     arrival_stamped: bool
+    method: str = "linear"        # how align resamples it (_method): hold | linear | frame_hold
     correction_s: float = 0.0
     clock: ClockSync | None = None
     frozen: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
@@ -297,6 +289,16 @@ class PreparedStream:
     def frame_index(self) -> np.ndarray:
         """A camera stream's video frame per row."""
         return column_array(self.table, "frame_index", self.file)
+
+    @functools.cached_property
+    def rotation_fields(self) -> list[str]:
+        """Unit-quaternion columns: slerped where the stream is interpolated."""
+        return [f for f, _ in self.float_fields if f.endswith("quat")]
+
+    @functools.cached_property
+    def frame_index_or_pad(self) -> np.ndarray:
+        """``frame_index`` with -1 appended: taken at row -1 (a pad frame), it gives -1."""
+        return np.append(self.frame_index, np.int64(-1))
 
     @functools.cached_property
     def float_values(self) -> np.ndarray:
@@ -355,7 +357,8 @@ def prepare_stream(record: EpisodeRecord, spec: StreamSpec, file: Path, cfg: Ali
     return PreparedStream(
         spec=spec, file=file, table=table.take(order), seq=seq[order], t=t[order], u_steps=u_steps[order],
         raw_seq=raw_seq, raw_arrival=raw_arrival, stuck_seq=seq[stuck], bad=bad, steps=steps,
-        steps_corrected=cfg.clock_steps.correct, arrival_stamped=arrival_stamped, frozen=frozen[order])
+        steps_corrected=cfg.clock_steps.correct, arrival_stamped=arrival_stamped, frozen=frozen[order],
+        method=_method(spec.name, cfg))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -506,80 +509,42 @@ class MasterFrames:
     clock_source: str
 
 
-def resample_frames(s: PreparedStream, t: np.ndarray) -> tuple[np.ndarray, Resampled]:
-    """The video frame shown at each time ``t``: the latest exposed no later than half a period
-    after it (-1 outside the stream), and the lookup."""
-    result = resample_frame_hold(s.t_corrected, t, 0.5 * s.period_s)
-    return np.where(result.pad, -1, s.frame_index.take(np.maximum(result.index, 0))), result
-
-
-class SharedLookups:
-    """The lookups of one episode's streams at its master frames, kept for the episode: a stream
-    whose stamps are another's (action.mapped and action.sent are published together) reuses the
-    other's instead of searching again."""
-
-    def __init__(self) -> None:
-        self._found: list[tuple[type, np.ndarray, np.ndarray, object]] = []
-
-    def known(self, kind: type, t_src: np.ndarray, t_query: np.ndarray):
-        """The ``kind`` of lookup (HeldRows, Bracket) kept for these stamps and queries, or None."""
-        for found_kind, stamps, queries, found in self._found:
-            if (found_kind is kind and queries is t_query and len(stamps) == len(t_src)
-                    and stamps[0] == t_src[0] and stamps[-1] == t_src[-1] and np.array_equal(stamps, t_src)):
-                return found
-        return None
-
-    def keep(self, t_src: np.ndarray, t_query: np.ndarray, found) -> None:
-        self._found.append((type(found), t_src, t_query, found))
-
-
-def resample_values(s: PreparedStream, t: np.ndarray, method: str,
-                    lookups: SharedLookups | None = None) -> tuple[dict[str, np.ndarray], Resampled]:
-    """Every float column of a (non-camera) stream at times ``t``, on one lookup for the stream.
+def resample_episode(streams: list[PreparedStream], t: np.ndarray) -> list[tuple[dict[str, np.ndarray], Resampled]]:
+    """Every stream of an episode (the master's excepted) at its master frames ``t``, in one compiled call.
 
     Observations are interpolated (quaternions slerped), commands held as they are, quaternions
-    included. Returns each column as (Q, width) and the lookup (ages, pad, rows used). ``lookups``:
-    the episode's, so that streams with the same stamps share one.
+    included; a camera gives the video frame shown: the latest exposed no later than half a period
+    after t (-1 outside the stream). Per stream: its columns, each (Q, width) (``frame_index`` for
+    a camera), and the lookup (ages, pad, rows used).
     """
-    lookups = lookups if lookups is not None else SharedLookups()
-    t_src = s.t_corrected
-    rotations = [f for f, _ in s.float_fields if f.endswith("quat")] if method == "linear" else []
-    if method == "hold":
-        found = lookups.known(HeldRows, t_src, t)
-        result = resample_hold(t_src, s.float_values, t, found)
-        rotated = []
-    else:
-        found = lookups.known(Bracket, t_src, t)
-        plain = s.float_values
-        if rotations:
-            kept = [s.float_values[:, cols] for f, cols in s.float_slices.items() if f not in rotations]
-            plain = np.hstack(kept) if kept else None
-        result, rotated = resample_linear_and_slerp(
-            t_src, plain, [s.float_values[:, s.float_slices[f]] for f in rotations], t, found)
-    if found is None and result.lookup is not None:
-        lookups.keep(t_src, t, result.lookup)
-    out, start = {}, 0
-    for f, width in s.float_fields:
-        if f in rotations:
+    sources = [Source("frame_hold", s.t_corrected, None, 0.5 * s.period_s) if s.method == "frame_hold"
+               else Source(s.method, s.t_corrected, s.float_values) for s in streams]
+    out = []
+    for s, result in zip(streams, resample_streams(sources, t)):
+        if s.method == "frame_hold":
+            out.append(({"frame_index": s.frame_index_or_pad.take(result.index)}, result))
             continue
-        out[f] = result.values[:, start:start + width]  # (Q, width): views into one resampled block
-        start += width
-    out.update(zip(rotations, rotated))
-    return out, result
+        columns = {f: result.values[:, cols] for f, cols in s.float_slices.items()}  # views into one block
+        if s.method == "linear":
+            for f in s.rotation_fields:  # interpolated in the block as plain numbers: slerped instead
+                columns[f] = slerp_on(result, s.float_values[:, s.float_slices[f]])
+        out.append((columns, result))
+    return out
 
 
 def resample_stream(s: PreparedStream, master: MasterFrames, cfg: AlignConfig, columns: dict,
-                    lookups: SharedLookups | None = None) -> StreamAlignment:
-    name, t = s.spec.name, master.t
+                    resampled: tuple[dict[str, np.ndarray], Resampled]) -> StreamAlignment:
+    """One stream's columns, masks, seq, ages and uncertainty terms at the master frames, from its
+    resampling (``resample_episode``)."""
+    name = s.spec.name
     ages = cfg.streams[name]
-    method = _method(name, cfg)
+    method = s.method
+    values, result = resampled
+    columns.update({f"{name}.{f}": v for f, v in values.items()})
     if name.startswith(CAMERA_PREFIX):
-        columns[f"{name}.frame_index"], result = resample_frames(s, t)
         # A frame older than half a period is not this instant's frame: an earlier one reused.
         repeated = (np.abs(np.nan_to_num(result.age)) > 0.5 * s.period_s) | repeated_mask(result.index)
     else:
-        values, result = resample_values(s, t, method, lookups)
-        columns.update({f"{name}.{f}": v for f, v in values.items()})
         rest = np.maximum(result.index, 0)
         other = np.maximum(result.neighbour if result.neighbour is not None else result.index, 0)
         # A value resting on (or interpolated from) a stuck sensor's copy is a reused value.
@@ -717,12 +682,13 @@ def align_episode(store: RawStore, uuid: str, cfg: AlignConfig, epochs: dict[str
                      "exposure": _term(master.u_exposure, "measured", "half the frame's exposure (exposure_s)"),
                      "transport": _term(np.zeros(len(t)), "none", "stamped at exposure (t_event)")},
         health=_health(m))]
-    lookups = SharedLookups()
+    present = [streams[spec.name] for spec in record.streams if spec.name != cfg.master and spec.name in streams]
+    resampled = dict(zip((p.spec.name for p in present), resample_episode(present, t)))
     for spec in record.streams:
         if spec.name == cfg.master:
             continue
-        if spec.name in streams:
-            alignments.append(resample_stream(streams[spec.name], master, cfg, columns, lookups))
+        if spec.name in resampled:
+            alignments.append(resample_stream(streams[spec.name], master, cfg, columns, resampled[spec.name]))
         else:
             missing_stream_columns(spec, len(t), columns)
     write_table(out_file, columns)

@@ -97,18 +97,9 @@ def test_hold_finds_what_searchsorted_finds():
 
 def test_bracket_is_the_first_sample_at_or_after_t_and_the_one_before():
     for t, q in _awkward_streams():
-        b = resample_linear(t, np.zeros(len(t)), q).lookup
+        b = resample_linear(t, np.zeros(len(t)), q)
         right = np.clip(np.searchsorted(t, q, side="left"), 1, len(t) - 1)
         np.testing.assert_array_equal(b.right, right)
         np.testing.assert_array_equal(b.left, right - 1)
 
 
-def test_a_lookup_reused_by_a_stream_with_the_same_stamps_gives_its_own_values():
-    rng = np.random.default_rng(5)
-    for t, q in _awkward_streams():
-        first, second = rng.normal(size=(len(t), 3)), rng.normal(size=(len(t), 2))
-        for resample in (resample_hold, lambda t, v, q, around=None: resample_linear_and_slerp(t, v, [], q, around)[0]):
-            shared = resample(t, second, q, resample(t, first, q).lookup)
-            own = resample(t, second, q)
-            for name in ("values", "age", "pad", "interpolated", "index", "neighbour"):
-                np.testing.assert_array_equal(getattr(shared, name), getattr(own, name), err_msg=name)

@@ -23,8 +23,7 @@ from demogate.io import column_array, read_model, read_table
 from demogate.rawstore import RawStore
 from demogate.stage import load_params
 from schemas.aligned import MASK_KINDS, AlignedIndex
-from demogate.timeline import Bracket, HeldRows, resample_hold, resample_linear
-from stages.align import AlignParams, SharedLookups, prepare_stream, synchronise_clocks
+from stages.align import AlignParams, prepare_stream, synchronise_clocks
 from tests.helpers import compose_params, copy_project, run_stage
 
 SCENE_DELAY_S = 0.333   # seed 002: the encoder stamps frames a third of a second after the shutter
@@ -481,26 +480,6 @@ def test_an_episode_without_its_master_camera_is_listed_unaligned_and_split_reje
     excluded = {e.episode_uuid: e for e in split.excluded}
     assert excluded[victim["episode_uuid"]].verdict == "reject"
     assert "align:master_stream_missing" in excluded[victim["episode_uuid"]].reasons
-
-
-def test_streams_share_a_lookup_only_where_their_stamps_are_the_same():
-    rng = np.random.default_rng(11)
-    t_master = np.sort(rng.uniform(0.0, 60.0, 1500))
-    published = np.cumsum(rng.uniform(0.009, 0.011, 6000))  # a 100 Hz stream, jittered
-    same = published.copy()                                 # another stream published with it
-    # The same loop's grid on another clock, two samples dropped (its rows shift there) and two more at the end.
-    nearby = np.append(np.delete(published, [100, 2000]), published[-1] + [0.01, 0.02]) + 4e-4
-    other = published[::2]                                  # another rate
-    shifted = published + 1e-6                              # the same length, every stamp a little later
-    lookups = SharedLookups()
-    held = resample_hold(published, np.zeros(len(published)), t_master).lookup
-    between = resample_linear(published, np.zeros(len(published)), t_master).lookup
-    lookups.keep(published, t_master, held)
-    lookups.keep(published, t_master, between)
-    assert lookups.known(HeldRows, same, t_master) is held and lookups.known(Bracket, same, t_master) is between
-    assert lookups.known(HeldRows, published, t_master.copy()) is None  # other queries
-    for stamps in (nearby, other, shifted):
-        assert lookups.known(HeldRows, stamps, t_master) is None and lookups.known(Bracket, stamps, t_master) is None
 
 
 @pytest.mark.parametrize("kind,workers", [("process", 1), ("ray", 2)])
