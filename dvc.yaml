@@ -91,10 +91,10 @@ stages:
   evaluate:
     cmd: python -m stages.evaluate
     deps: [stages/evaluate.py, stages/capture_sim.py, demogate/policy.py, demogate/policy_runner.py,
-           demogate/training_targets.py, demogate/sim, schemas, models/act, data/release, data/splits]
+           demogate/training_targets.py, demogate/timing.py, demogate/sim, schemas, models/act, data/release, data/splits]
     params: [robot, task, capture, evaluate]
     outs: [{reports/evaluate.json: {cache: false}}]
-    metrics: [{metrics/evaluate.json: {cache: false}}]
+    metrics: [{metrics/evaluate.json: {cache: false}}, {summaries/evaluate.json: {cache: false}}]
   report:
     cmd: python -m stages.report
     deps: [stages/report.py, demogate/report_plots.py, demogate/corruption_table.py, schemas, data/release,

@@ -3,10 +3,13 @@
 Rows (each a ratio against a baseline measured in the same run, or a count, since the host is shared):
 
 - ``repro_share``: share of ``dvc repro`` wall time spent outside rendering and video encoding. The
-  runner times a whole ``dvc repro`` in a temporary git + DVC copy of this checkout (``--repro-config``:
-  ``tiny`` or ``default``); capture_sim and convert record how long they waited for rendering and
-  encoding (``demogate.timing`` spans in ``summaries/<stage>.json``: ``timings``).
-- ``align``: ``benchmarks.align_throughput`` (align vs the per-frame reference, on lengthened episodes).
+  runner reproduces the whole DAG in a temporary git + DVC copy of this checkout (``--repro-config``:
+  ``tiny`` or ``default``), stage by stage so that each stage's wall time is printed too; capture_sim,
+  convert and evaluate record how long they waited for rendering and encoding (``demogate.timing`` spans
+  in ``summaries/<stage>.json``: ``timings``). The share over the data stages (capture_sim to gate_e)
+  is printed beside the whole DAG's.
+- ``align``: ``benchmarks.align_throughput`` (align vs the per-frame reference, on the recorded episodes
+  and on lengthened ones).
 - ``audit``: ``benchmarks.audit_vs_peers`` (the audit vs the fastest peer checker on a defect fixture).
 - ``convert``: ``benchmarks.convert_throughput`` (convert vs plain per-frame ``add_frame``).
 - ``memory``: convert's peak RSS (``ru_maxrss`` of a fresh process) on the project's admitted episodes
@@ -124,27 +127,43 @@ def render_encode_seconds(summaries: Path) -> dict[str, dict[str, float]]:
     return out
 
 
+# The stages that make the dataset (capture to the release's QA); train, evaluate and report come after.
+DATA_STAGES = STAGE_ORDER[:STAGE_ORDER.index("gate_e") + 1]
+
+
 def repro_share(opts: Options) -> Row:
+    """The whole DAG reproduced stage by stage (``dvc repro --single-item`` in DAG order, each timed), so
+    the share comes with each stage's wall time; every stage's time includes its own DVC invocation."""
     repo = opts.work / f"repro_{opts.repro_config}"
     remove_tree(repo)
     copy_project(repo)
     compose_params(repo, ["experiment=tiny"] if opts.repro_config == "tiny" else [])
     _git_dvc_init(repo)
-    wall, proc = _dvc(repo, "repro")
-    ran = re.findall(r"Running stage '([^']+)'", proc.stdout)
+    walls = {}
+    for stage in STAGE_ORDER:
+        print(f"[run_all] repro_share: dvc repro --single-item {stage}", file=sys.stderr, flush=True)
+        walls[stage], proc = _dvc(repo, "repro", "--single-item", stage)
+        if f"Running stage '{stage}'" not in proc.stdout:
+            raise RuntimeError(f"{repo}: `dvc repro --single-item {stage}` did not run it")
     spans = render_encode_seconds(repo / "summaries")
     if not {"capture_sim", "convert"} <= spans.keys():
         raise RuntimeError(f"{repo}/summaries: capture_sim or convert recorded no render/encode timings")
-    inside = sum(v for s in spans.values() for k, v in s.items() if k in RENDER_ENCODE_SPANS)
-    share = (wall - inside) / wall
-    per_stage = ", ".join(f"{stage} " + " + ".join(f"{k[:-2]} {v:.0f} s" for k, v in s.items() if k != "total_s")
-                          + f" of {s['total_s']:.0f} s" for stage, s in spans.items())
-    return Row("repro_share", f"share of `dvc repro` wall time ({opts.repro_config} config, {len(ran)} stages) "
-               "outside rendering and video encoding", f"{share:.0%} ({wall - inside:.0f} of {wall:.0f} s)",
+    inside = {stage: sum(v for k, v in s.items() if k in RENDER_ENCODE_SPANS) for stage, s in spans.items()}
+    wall = sum(walls.values())
+    share = (wall - sum(inside.values())) / wall
+    data_wall = sum(walls[s] for s in DATA_STAGES)
+    data_share = (data_wall - sum(v for s, v in inside.items() if s in DATA_STAGES)) / data_wall
+    outside = sorted(((walls[s] - inside.get(s, 0.0), s) for s in STAGE_ORDER), reverse=True)
+    per_stage = ", ".join(f"{s} {walls[s]:.0f} s" + (f" (render/encode {inside[s]:.0f} s)" if s in inside else "")
+                          for s in STAGE_ORDER)
+    return Row("repro_share", f"share of `dvc repro` wall time ({opts.repro_config} config, {len(walls)} stages) "
+               "outside rendering and video encoding", f"{share:.0%} ({wall - sum(inside.values()):.0f} of {wall:.0f} s); "
+               f"data stages capture_sim..gate_e {data_share:.0%} ({data_wall:.0f} s)",
                "<= 15%", share <= 0.15, _self_command(opts, "repro_share"),
-               reason=f"render/encode waits: {per_stage}",
-               data={"wall_s": wall, "render_encode_s": inside, "share_outside": share, "stages_run": ran,
-                     "spans": spans})
+               reason=f"largest outside: " + ", ".join(f"{s} {v:.0f} s" for v, s in outside[:4])
+                      + f"; per stage: {per_stage}",
+               data={"wall_s": wall, "stage_wall_s": walls, "render_encode_s": inside, "share_outside": share,
+                     "data_stages_share_outside": data_share, "spans": spans})
 
 
 # ------------------------------------------------------------------------------------------------
@@ -152,6 +171,7 @@ def repro_share(opts: Options) -> Row:
 # ------------------------------------------------------------------------------------------------
 
 def align_vs_reference(opts: Options) -> Row:
+    """Both lengths the align benchmark measures: the project's episodes as recorded, and lengthened."""
     from benchmarks.align_throughput import measure_throughput
     from demogate.rawstore import RawStore
     from demogate.stage import load_params
@@ -159,12 +179,18 @@ def align_vs_reference(opts: Options) -> Row:
 
     minutes, repeats = (0.5, 3) if opts.quick else (5.0, 20)
     cfg = load_params(AlignParams, CHECKOUT / "params.yaml").align
-    r = measure_throughput(RawStore(opts.project / "data/raw_store"), cfg, repeats, minutes)
-    return Row("align", f"align vs per-frame reference ({r['episodes']} episodes lengthened to "
-               f"~{r['episode_s'] / 60:.1f} min, {r['frames']} frames)", f"{r['ratio']:.0f}x", ">= 100x",
-               r["ratio"] >= 100, _py("-m", "benchmarks.align_throughput", "--project", str(opts.project),
-                                      "--repeats", str(repeats), "--minutes", str(minutes)),
-               reason=f"max |reference - align| {r['max_abs_diff']:.2g}", data=r)
+    store = RawStore(opts.project / "data/raw_store")
+    recorded = measure_throughput(store, cfg, repeats, None)
+    long = measure_throughput(store, cfg, repeats, minutes)
+    return Row("align", f"align vs per-frame reference ({recorded['episodes']} episodes as recorded, "
+               f"~{recorded['episode_s']:.0f} s each; and lengthened to ~{long['episode_s'] / 60:.1f} min)",
+               f"{recorded['ratio']:.0f}x as recorded; {long['ratio']:.0f}x lengthened", ">= 100x",
+               recorded["ratio"] >= 100 and long["ratio"] >= 100,
+               _py("-m", "benchmarks.align_throughput", "--project", str(opts.project), "--repeats", str(repeats),
+                   "--minutes", str(minutes)),
+               reason=f"max |reference - align| {max(recorded['max_abs_diff'], long['max_abs_diff']):.2g}; met "
+                      "only where both lengths reach the target",
+               data={"recorded": recorded, "lengthened": long})
 
 
 # ------------------------------------------------------------------------------------------------

@@ -28,6 +28,7 @@ from demogate.policy import predict_actions
 from demogate.sim.kinematics import ForwardKinematics
 from demogate.training_targets import TargetSelection
 from demogate.stage import atomic_outputs, load_params, progress, read_not_applicable, run_stage
+from demogate.timing import recording
 from schemas.common import StageNotApplicable, StrictModel
 from schemas.config import RobotConfig, TaskCard
 from schemas.metrics import ClosedLoopMetrics, ClosedLoopTrial, EvalMetrics, OfflineMetrics
@@ -41,6 +42,8 @@ SPLITS = Path("data/splits")
 MODEL = Path("models/act")
 METRICS = Path("metrics/evaluate.json")
 DETAIL = Path("reports/evaluate.json")
+# How long the closed loop waited for rendering the policy's cameras (benchmarks/run_all.py: repro_share).
+SUMMARY = Path("summaries/evaluate.json")
 TRAINED_ON = "demogate_trained_on.json"
 
 
@@ -191,17 +194,18 @@ def run_closed_loop(params: EvaluateParams, manifest: ReleaseManifest, splits: d
 
 def main() -> None:
     params = load_params(EvaluateParams)
-    with atomic_outputs(METRICS, DETAIL) as (metrics, detail_path):
+    with atomic_outputs(METRICS, DETAIL, SUMMARY) as (metrics, detail_path, summary), recording() as timings:
         upstream = read_not_applicable(MODEL)
         if upstream is not None:  # no checkpoint: nothing is evaluated, and the metrics file says why
             record = StageNotApplicable(stage="evaluate", reason=upstream.reason, cause="train")
             print(f"evaluate: not applicable: {record.reason}", file=sys.stderr)
             metrics.write_text(record.model_dump_json(indent=2) + "\n")
             write_json(detail_path, record.model_dump(mode="json"))
-            return
-        result, detail = evaluate(params)
-        write_model(metrics, result)
-        write_json(detail_path, detail)
+        else:
+            result, detail = evaluate(params)
+            write_model(metrics, result)
+            write_json(detail_path, detail)
+        write_json(summary, {"timings": timings.summary()})
 
 
 if __name__ == "__main__":

@@ -66,6 +66,7 @@ from demogate.sim.mapper import Mapper  # noqa: E402
 from demogate.sim.operator import TeleopDevice  # noqa: E402
 from demogate.sim.safety import REJECTION_CODES, SafetyProjection  # noqa: E402
 from demogate.sim.scene import PegSpec, SceneSpec  # noqa: E402
+from demogate.timing import span  # noqa: E402
 from schemas.common import TaskFailure  # noqa: E402
 from schemas.metrics import ClosedLoopCondition, ClosedLoopMetrics, ClosedLoopTrial  # noqa: E402
 
@@ -248,7 +249,8 @@ def run_trial(spec: EpisodeSimSpec, source: ActionSource, settings: RolloutSetti
                 if takeover is None:
                     images = {}
                     if rig is not None and source.needs_images(frame):
-                        images = rig.render(d, cameras)
+                        with span("simulate_render"):
+                            images = rig.render(d, cameras)
                         rendered += 1
                     state = np.append(cell.arm_qpos(d), cell.gripper_width(d))
                     action = _checked_action(source.act(PolicyObservation(t, frame, state, images)), n_joints)
