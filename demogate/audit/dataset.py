@@ -20,13 +20,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import av
 import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from demogate.audit.findings import Finding, Severity
+from demogate.audit.mp4 import Unsupported, read_sample_times
 
 INFO = "meta/info.json"
 STATS = "meta/stats.json"
@@ -253,16 +252,33 @@ def _numpy(column: pa.ChunkedArray | pa.Array) -> np.ndarray:
     return array.to_numpy(zero_copy_only=False)
 
 
+def _list_values(array: pa.Array) -> pa.Array:
+    """The values a (fixed-size) list array's rows hold, in row order.
+
+    Sliced from the child array rather than ``flatten()``ed where no row is null: ``flatten`` imports
+    pyarrow.compute (~30 ms per run, a fifth of an audit).
+    """
+    if array.null_count:
+        return array.flatten()
+    if pa.types.is_fixed_size_list(array.type):
+        width = array.type.list_size
+        return array.values.slice(array.offset * width, len(array) * width)
+    offsets = _numpy(array.offsets)
+    start = int(offsets[0]) if len(offsets) else 0
+    return array.values.slice(start, (int(offsets[-1]) if len(offsets) else 0) - start)
+
+
 def _vectors(column: pa.ChunkedArray) -> np.ndarray | None:
     """A numeric column as (rows, width) float64, or None when it is not numeric or its rows differ in width."""
     column = column.combine_chunks()
     if pa.types.is_fixed_size_list(column.type):
-        values, width = column.flatten(), column.type.list_size
+        values, width = _list_values(column), column.type.list_size
     elif pa.types.is_list(column.type) or pa.types.is_large_list(column.type):
-        lengths = _numpy(pc.list_value_length(column))
+        # From the offsets, not pyarrow.compute.list_value_length (the import alone takes ~30 ms).
+        lengths = np.diff(_numpy(column.offsets))
         if len(lengths) == 0 or not np.all(lengths == lengths[0]):
             return None
-        values, width = column.flatten(), int(lengths[0])
+        values, width = _list_values(column), int(lengths[0])
     else:
         values, width = column, 1
     if not (pa.types.is_floating(values.type) or pa.types.is_integer(values.type)
@@ -340,10 +356,23 @@ def _video_segments(ds: AuditDataset) -> None:
 def read_video_times(root: Path, rel: str, decode: bool = False) -> VideoFile:
     """Presentation time of every frame in one mp4, and why reading stopped early, if it did.
 
-    By default the packets are only demuxed: a truncated or cut file loses its packets, which is what the
-    per-episode frame count needs, at a tenth of the cost of decoding. ``decode`` decodes every frame, which
-    also catches corrupt payloads inside an intact container.
+    By default only the sample table is read (``demogate.audit.mp4``; files it does not interpret are demuxed
+    with PyAV): a truncated or cut file loses its samples, which is what the per-episode frame count needs.
+    ``decode`` decodes every frame, which also catches corrupt payloads inside an intact container.
     """
+    if not decode:
+        try:
+            table = read_sample_times(root / rel)
+        except LookupError:
+            return VideoFile(rel, np.empty(0), "no video stream", None, None)
+        except OSError as exc:
+            return VideoFile(rel, np.empty(0), f"reading stopped after 0 frames ({exc})", None, None)
+        except Unsupported:
+            pass
+        else:
+            return VideoFile(rel, table.times, None, table.fps, table.size)
+    import av  # only for decoding, or a layout the sample-table reader leaves to the demuxer
+
     times: list[float] = []
     fps = size = None
     try:
