@@ -459,6 +459,15 @@ def check_finite(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
     return findings
 
 
+def _dimensions_as_rows(blocks: list[np.ndarray]) -> np.ndarray:
+    """Row blocks of (frames, dims) joined as one contiguous (dims, frames) array.
+
+    numpy reduces along a contiguous axis many times faster than down the columns of a narrow row-major
+    array (a mean over 14k rows of 8 columns: 20 us against 9 ms).
+    """
+    return np.ascontiguousarray(np.concatenate(blocks).T)
+
+
 def _longest_constant_run(values: np.ndarray) -> int:
     if not len(values):
         return 0
@@ -497,15 +506,15 @@ def check_frozen(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
         episodes = _feature_episodes(ds, key)
         if len(episodes) < 2 or not _watched_for_stalls(ds, key):
             continue
-        values = np.concatenate([e.features[key] for e in episodes])
-        with np.errstate(invalid="ignore"):
-            dead = np.flatnonzero(np.nanmax(values, axis=0) == np.nanmin(values, axis=0))
+        values = _dimensions_as_rows([e.features[key] for e in episodes])
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN dimension is dead either way
+            highest, lowest = np.nanmax(values, axis=1), np.nanmin(values, axis=1)
+            dead = np.flatnonzero(highest == lowest)
+            at_bound = np.maximum((values == highest[:, None]).mean(1), (values == lowest[:, None]).mean(1))
         # A gripper resting on its end stop is what a gripper does: only the other live dimensions count.
         bounded = set(_gripper_dims(ds, key, ctx.robot))
-        live = [int(j) for j in np.setdiff1d(np.arange(values.shape[1]), dead) if int(j) not in bounded]
-        with np.errstate(invalid="ignore"):
-            at_max = (values == np.nanmax(values, axis=0)).mean(0)
-            at_bound = np.maximum(at_max, (values == np.nanmin(values, axis=0)).mean(0))
+        live = [int(j) for j in np.setdiff1d(np.arange(len(values)), dead) if int(j) not in bounded]
         pinned = [j for j in live if at_bound[j] >= SATURATED_FRACTION]
         if pinned:
             # A note, not a warning: holding a waypoint or an end stop looks the same without limits.
@@ -526,17 +535,17 @@ SORT_8 = ((0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (1, 2)
 
 
 def _neighbour_median(steps: np.ndarray) -> np.ndarray:
-    """Per step and dimension, the median of the LOCAL_STEPS steps on each side (the step itself left out),
-    the episode's first and last steps repeated beyond its ends.
+    """Per dimension (row) and step, the median of the LOCAL_STEPS steps on each side (the step itself left
+    out), the episode's first and last steps repeated beyond its ends.
 
     The 8 neighbours are 8 shifted views, put in order by a sorting network of elementwise min/max: the same
     values as np.median over sliding windows, bit for bit, at a sixth of the cost (its partition dominated
     the whole check).
     """
-    n = len(steps)
-    padded = np.concatenate([np.repeat(steps[:1], LOCAL_STEPS, axis=0), steps,
-                             np.repeat(steps[-1:], LOCAL_STEPS, axis=0)])
-    sides = [padded[k:k + n] for k in range(2 * LOCAL_STEPS + 1) if k != LOCAL_STEPS]
+    n = steps.shape[1]
+    padded = np.concatenate([np.repeat(steps[:, :1], LOCAL_STEPS, axis=1), steps,
+                             np.repeat(steps[:, -1:], LOCAL_STEPS, axis=1)], axis=1)
+    sides = [padded[:, k:k + n] for k in range(2 * LOCAL_STEPS + 1) if k != LOCAL_STEPS]
     assert len(sides) == 8, "the sorting network is written for 4 steps on each side"
     for i, j in SORT_8:
         sides[i], sides[j] = np.minimum(sides[i], sides[j]), np.maximum(sides[i], sides[j])
@@ -569,23 +578,24 @@ def check_spikes(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
             values = rows.features[key][:, roles.joints]
             if len(values) < MIN_FRAMES_FOR_MOTION or not np.all(np.isfinite(values)):
                 continue
-            steps = np.abs(np.diff(values, axis=0))
+            # Dimensions as rows (channel-major): medians and quantiles run along contiguous memory.
+            steps = np.abs(np.diff(np.ascontiguousarray(values.T), axis=1))
             if rows.timestamp is not None and fps and len(rows.timestamp) == len(values):
                 # Speed per period, so a genuine drop's long step is not called a spike.
-                steps = steps / np.clip(np.diff(rows.timestamp) * fps, 1.0, None)[:, None]
-            median = np.median(steps, axis=0)
+                steps = steps / np.clip(np.diff(rows.timestamp) * fps, 1.0, None)
+            median = np.median(steps, axis=1)
             # Against the neighbouring steps too: a robot that moves faster for a while is not spiking.
             limit = SPIKE_FACTOR * np.maximum(_neighbour_median(steps),
-                                              np.quantile(steps, SPIKE_SCALE_QUANTILE, axis=0))
+                                              np.quantile(steps, SPIKE_SCALE_QUANTILE, axis=1)[:, None])
             if physical is not None:
                 # Far above the typical step but within what the joint can do is a fast move, not a defect.
-                limit = np.maximum(limit, physical)
+                limit = np.maximum(limit, physical[:, None])
             # Dimensions that mostly hold still step legitimately when they do move: only moving ones count.
             moving = median > 0
-            spiking = (steps > limit) & moving
-            frames = np.flatnonzero(spiking.any(axis=1))
+            spiking = (steps > limit) & moving[:, None]
+            frames = np.flatnonzero(spiking.any(axis=0))
             if len(frames):
-                dims = [roles.joints[j] for j in np.flatnonzero(spiking.any(axis=0))]
+                dims = [roles.joints[j] for j in np.flatnonzero(spiking.any(axis=1))]
                 worst = float((steps[spiking] / limit[spiking]).max())
                 beyond = f"{SPIKE_FACTOR:g}x the dimension's typical step" + (
                     f" and {VELOCITY_LIMIT_SLACK:g}x {ctx.robot.name}'s joint velocity limit" if physical is not None
@@ -599,40 +609,42 @@ def check_spikes(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
 
 
 def _median3(values: np.ndarray) -> np.ndarray:
-    """Running median of three rows: a one-frame teleport must not decide how channels correlate."""
-    padded = np.concatenate([values[:1], values, values[-1:]])
-    before, here, after = padded[:-2], padded[1:-1], padded[2:]
+    """Running median of three samples along each row (channels as rows): a one-frame teleport must not
+    decide how channels correlate."""
+    padded = np.concatenate([values[:, :1], values, values[:, -1:]], axis=1)
+    before, here, after = padded[:, :-2], padded[:, 1:-1], padded[:, 2:]
     # The middle of three, as np.median picks it, without its partition (the costliest step of the check).
     return np.maximum(np.minimum(before, here), np.minimum(np.maximum(before, here), after))
 
 
 def _standardised(x: np.ndarray) -> np.ndarray:
-    """(x - mean) / (std + 1e-12) per column, with the arithmetic of ndarray.mean and .std (same floats) but
-    without their Python-level overhead, which dominated the action-state check."""
-    mean = np.add.reduce(x, axis=0) / len(x)
-    centred = x - mean
-    std = np.sqrt(np.add.reduce(centred * centred, axis=0) / len(x))
-    return centred / (std + 1e-12)
+    """Each row of x centred and scaled to unit standard deviation (+1e-12, so a constant row stays 0)."""
+    mean = np.add.reduce(x, axis=1) / x.shape[1]
+    centred = x - mean[:, None]
+    std = np.sqrt(np.add.reduce(centred * centred, axis=1) / x.shape[1])
+    return centred / (std[:, None] + 1e-12)
 
 
 def _best_lag_correlation(action: np.ndarray, state: np.ndarray) -> np.ndarray | None:
     """corr(action_i[t], state_k[t + lag]) at the lag (action leading) where the channels line up best.
 
-    Levels, not steps: LeRobot arm actions are absolute joint targets, and steps would amplify the noise.
-    Rows where the action repeats its previous row (a frozen publisher) say nothing about the pairing.
+    Channels are rows (channel-major, so every reduction runs along contiguous memory). Levels, not steps:
+    LeRobot arm actions are absolute joint targets, and steps would amplify the noise. Samples where the
+    action repeats its previous one (a frozen publisher) say nothing about the pairing.
     """
     action, state = _median3(action), _median3(state)
-    live = np.flatnonzero(np.r_[True, np.any(np.diff(action, axis=0) != 0, axis=1)])
+    live = np.flatnonzero(np.r_[True, np.any(np.diff(action, axis=1) != 0, axis=0)])
+    frames = state.shape[1]
     best, best_score = None, -np.inf
-    a, a_rows = None, -1
+    a, a_frames = None, -1
     for lag in range(0, MAX_RESPONSE_LAG + 1):
-        t = live[live + lag < len(state)]
+        t = live[live + lag < frames]
         if len(t) < 2 * MIN_FRAMES_FOR_MOTION:
             break
-        if len(t) != a_rows:  # the action rows change only when a lag pushes live rows past the end
-            a, a_rows = _standardised(action[t]), len(t)
-        s = _standardised(state[t + lag])
-        corr = a.T @ s / len(a)
+        if len(t) != a_frames:  # the action samples change only when a lag pushes live ones past the end
+            a, a_frames = _standardised(action[:, t]), len(t)
+        s = _standardised(state[:, t + lag])
+        corr = a @ s.T / len(t)
         # Best match per action channel, whichever state dimension and sign: lines up permuted or flipped
         # channels as well as correct ones.
         score = float(np.sum(np.max(np.abs(corr), axis=1)))
@@ -666,13 +678,14 @@ def check_action_state(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
         action, state = rows.features.get(ACTION), rows.features[STATE]
         if action is None or len(state) < 2 * MIN_FRAMES_FOR_MOTION:
             continue
-        action, state = action[:, joints], state[:, joints]
+        # Channel-major copies: numpy reduces a contiguous row many times faster than a narrow column.
+        action, state = np.ascontiguousarray(action[:, joints].T), np.ascontiguousarray(state[:, joints].T)
         if not (np.all(np.isfinite(action)) and np.all(np.isfinite(state))):
             continue
         corr = _best_lag_correlation(action, state)
         if corr is None:
             continue
-        moving = (np.std(np.diff(action, axis=0), axis=0) > 0) & (np.std(np.diff(state, axis=0), axis=0) > 0)
+        moving = (np.std(np.diff(action, axis=1), axis=1) > 0) & (np.std(np.diff(state, axis=1), axis=1) > 0)
         own = np.diag(corr)
         where = dict(file=rows.data_file, episode=rows.index, feature=ACTION)
         swapped, flipped = {}, []
@@ -684,8 +697,8 @@ def check_action_state(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
                     1 - corr[i, k] ** 2 < PERMUTATION_RESIDUAL_RATIO * (1 - own[i] ** 2):
                 swapped[i] = k
         # Over the rows where the action changes: a frozen stretch says nothing about its units.
-        live = np.r_[True, np.any(np.diff(action, axis=0) != 0, axis=1)]
-        scale = np.std(action[live], axis=0) / (np.std(state[live], axis=0) + 1e-12)
+        live = np.r_[True, np.any(np.diff(action, axis=1) != 0, axis=0)]
+        scale = np.std(action[:, live], axis=1) / (np.std(state[:, live], axis=1) + 1e-12)
         mismatched = [int(i) for i in np.flatnonzero(moving & ((scale > SCALE_RATIO) | (scale < 1 / SCALE_RATIO)))]
         # Columns of the joint subset are reported as the feature's own dimensions.
         if mismatched:
@@ -787,12 +800,12 @@ def _moments(episodes: list[Episode], key: str, skip_nan: bool = False) -> dict[
     values = [e.features[key] for e in episodes if key in e.features and len(e.features[key])]
     if not values:
         return None
-    v = np.concatenate(values)
+    v = _dimensions_as_rows(values)
     if not skip_nan:
-        return {"mean": v.mean(0), "std": v.std(0), "min": v.min(0), "max": v.max(0)}
+        return {"mean": v.mean(1), "std": v.std(1), "min": v.min(1), "max": v.max(1)}
     with np.errstate(invalid="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN dimension has NaN moments either way
-        return {"mean": np.nanmean(v, 0), "std": np.nanstd(v, 0), "min": np.nanmin(v, 0), "max": np.nanmax(v, 0)}
+        return {"mean": np.nanmean(v, 1), "std": np.nanstd(v, 1), "min": np.nanmin(v, 1), "max": np.nanmax(v, 1)}
 
 
 def _stats_match(stored: dict, computed: dict[str, np.ndarray]) -> bool | None:
