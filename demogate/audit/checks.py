@@ -116,6 +116,18 @@ def _need_episodes(ds: AuditDataset) -> None:
         raise CheckNotApplicable("no episode rows could be read from data/")
 
 
+def finite_median(values: np.ndarray, axis: int = -1) -> np.ndarray:
+    """np.median of values without NaN (the same floats), without the NaN check in np.median that imports
+    numpy.ma (~17 ms, a quarter of an audit's own time)."""
+    ordered = np.sort(values, axis=axis)
+    n = ordered.shape[axis]
+    if n == 0:
+        return np.full(np.delete(ordered.shape, axis % ordered.ndim), np.nan)
+    if n % 2:
+        return np.take(ordered, n // 2, axis=axis)
+    return (np.take(ordered, n // 2 - 1, axis=axis) + np.take(ordered, n // 2, axis=axis)) / 2
+
+
 def _feature_episodes(ds: AuditDataset, key: str) -> list[Episode]:
     return [ep for _, ep in sorted(ds.episodes.items()) if key in ep.features]
 
@@ -325,7 +337,7 @@ def _unit_steps(values: np.ndarray) -> np.ndarray | None:
     """Steps per dimension in units of that dimension's median |step|, so mm, degrees and a gripper register
     weigh alike; dimensions that mostly hold still (median |step| 0) are left out."""
     steps = np.diff(values, axis=0)
-    scale = np.median(np.abs(steps), axis=0)
+    scale = finite_median(np.abs(steps), axis=0)
     keep = scale > 0
     return steps[:, keep] / scale[keep] if keep.any() else None
 
@@ -583,7 +595,7 @@ def check_spikes(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
             if rows.timestamp is not None and fps and len(rows.timestamp) == len(values):
                 # Speed per period, so a genuine drop's long step is not called a spike.
                 steps = steps / np.clip(np.diff(rows.timestamp) * fps, 1.0, None)
-            median = np.median(steps, axis=1)
+            median = finite_median(steps, axis=1)
             # Against the neighbouring steps too: a robot that moves faster for a while is not spiking.
             limit = SPIKE_FACTOR * np.maximum(_neighbour_median(steps),
                                               np.quantile(steps, SPIKE_SCALE_QUANTILE, axis=1)[:, None])
@@ -738,7 +750,8 @@ def check_joint_units(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
     lo, hi = robot.lower - JOINT_LIMIT_MARGIN, robot.upper + JOINT_LIMIT_MARGIN
 
     def inside(v: np.ndarray) -> np.ndarray:
-        return (v.min(0) >= lo) & (v.max(0) <= hi)
+        joints = np.ascontiguousarray(v.T)  # per-joint extremes along contiguous rows: several times faster
+        return (joints.min(1) >= lo) & (joints.max(1) <= hi)
 
     findings = []
     for rows in _feature_episodes(ds, STATE):
@@ -1068,8 +1081,8 @@ def check_episode_lengths(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
     lengths = np.array([e.length for _, e in sorted(ds.episodes.items())], float)
     if len(lengths) < 5:
         raise CheckNotApplicable("fewer than 5 episodes: no length distribution")
-    median = float(np.median(lengths))
-    sigma = 1.4826 * float(np.median(np.abs(lengths - median)))
+    median = float(finite_median(lengths))
+    sigma = 1.4826 * float(finite_median(np.abs(lengths - median)))
     findings = []
     for (ep, rows), n in zip(sorted(ds.episodes.items()), lengths):
         # Both: far out of the spread (which is 0 when most episodes share one length) and off by 2x.

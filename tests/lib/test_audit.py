@@ -4,6 +4,7 @@ stays quiet on clean data; broken files get findings naming them; the audited fi
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -25,7 +26,7 @@ from demogate.audit.checks import (
     check_videos,
 )
 from demogate.audit.cli import EXIT_CLEAN, EXIT_FINDINGS, EXIT_UNUSABLE, main
-from demogate.audit.dataset import AuditDataset, Episode, VideoFile, VideoSegment, load
+from demogate.audit.dataset import AuditDataset, Episode, VideoFile, VideoSegment, load, read_video_times
 from demogate.audit.robot import robot_limits
 from demogate.io import sha256_file
 from tests.fixtures.lerobot_defects import (
@@ -627,3 +628,125 @@ def test_stats_of_constant_float32_columns_and_of_nan_columns_are_not_stale():
     ds.stats["unknown"]["mean"][1] += 0.05  # off by half a std: truly stale
     stale = check_stats(ds, AuditContext())
     assert [(f.check, f.evidence["features"]) for f in stale] == [("stats.stale", ["unknown"])]
+
+
+# ------------------------------------------------------------------------------------------------ speed paths
+
+
+def _demuxed(file: Path) -> tuple[np.ndarray, list[tuple[int, int]]]:
+    import av
+
+    with av.open(str(file)) as container:
+        stream = container.streams.video[0]
+        packets = [(p.pts * float(stream.time_base), p.pos, p.size) for p in container.demux(stream)
+                   if p.pts is not None and p.size]
+    return np.sort([t for t, _, _ in packets]), [(pos, size) for _, pos, size in packets]
+
+
+def test_the_sample_table_gives_the_demuxer_s_frame_times_on_whole_and_cut_files(panda_copy, tmp_path):
+    from demogate.audit.mp4 import Unsupported, read_sample_times
+
+    file = video_file(panda_copy)
+    times, packets = _demuxed(file)
+    table = read_sample_times(file)
+    assert len(times) == 6 * CLEAN_FRAMES and np.array_equal(np.sort(table.times), times)
+    assert table.fps == 30 and table.size == (48, 64)
+    data = file.read_bytes()
+    pos, size = packets[2 * CLEAN_FRAMES + 5]
+    # Cut where a frame starts, and inside a frame (FFmpeg hands out the part that is there).
+    for cut, kept in ((pos, 2 * CLEAN_FRAMES + 5), (pos + size // 2, 2 * CLEAN_FRAMES + 6)):
+        short = tmp_path / f"cut_{cut}.mp4"
+        short.write_bytes(data[:cut])
+        demuxed, _ = _demuxed(short)
+        assert len(demuxed) == kept and np.array_equal(np.sort(read_sample_times(short).times), demuxed)
+    # Cut inside the moov box: nothing to interpret, so the audit leaves the file to PyAV, which fails on it.
+    header = tmp_path / "header_only.mp4"
+    header.write_bytes(data[:200])
+    with pytest.raises(Unsupported):
+        read_sample_times(header)
+    video = read_video_times(tmp_path, header.name)
+    assert video.error and len(video.frame_times) == 0
+
+
+def test_a_fragmented_mp4_is_left_to_the_demuxer_with_the_same_result(panda_copy, tmp_path):
+    import av
+
+    from demogate.audit.mp4 import Unsupported, read_sample_times
+
+    source = video_file(panda_copy)
+    fragmented = tmp_path / "fragmented.mp4"
+    with av.open(str(source)) as src, av.open(str(fragmented), "w",
+                                                options={"movflags": "frag_keyframe+empty_moov"}) as dst:
+        stream = dst.add_stream_from_template(src.streams.video[0], opaque=True)  # remux, no codec
+        for packet in src.demux(src.streams.video[0]):
+            if packet.size:
+                packet.stream = stream
+                dst.mux(packet)
+    with pytest.raises(Unsupported, match="fragmented"):
+        read_sample_times(fragmented)
+    demuxed, _ = _demuxed(fragmented)
+    video = read_video_times(tmp_path, fragmented.name)
+    assert video.error is None and len(demuxed) == 6 * CLEAN_FRAMES
+    assert np.array_equal(np.sort(video.frame_times), demuxed)
+
+
+def test_order_statistics_match_numpy_s_median_bit_for_bit():
+    from demogate.audit.checks import LOCAL_STEPS, _median3, _neighbour_median
+
+    rng = np.random.default_rng(3)
+    steps = np.round(np.abs(rng.normal(size=(4, 300))), 2)  # rounded: many ties, as resting joints give
+    padded = np.pad(steps, ((0, 0), (LOCAL_STEPS, LOCAL_STEPS)), mode="edge")
+    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * LOCAL_STEPS + 1, axis=1)
+    reference = np.median(np.delete(windows, LOCAL_STEPS, axis=-1), axis=-1)
+    assert np.array_equal(_neighbour_median(steps), reference)
+    three = np.pad(steps, ((0, 0), (1, 1)), mode="edge")
+    assert np.array_equal(_median3(steps), np.median(np.lib.stride_tricks.sliding_window_view(three, 3, axis=1),
+                                                     axis=-1))
+
+
+def _limits_in_subprocess(cache: Path) -> tuple[dict, bool]:
+    code = ("import json, sys; from demogate.audit.robot import robot_limits; r = robot_limits('panda'); "
+            "print(json.dumps({'lower': r.lower.tolist(), 'upper': r.upper.tolist(), "
+            "'max_velocity': r.max_velocity.tolist(), 'mujoco': 'mujoco' in sys.modules}))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, check=True,
+                          env={**os.environ, "XDG_CACHE_HOME": str(cache), "PYTHONPATH": str(REPO)})
+    out = json.loads(proc.stdout)
+    return out, out.pop("mujoco")
+
+
+def test_robot_limits_are_cached_by_their_sources_content(tmp_path):
+    from demogate.audit.robot import read_model_limits
+
+    model, mjcf = read_model_limits("panda")
+    expected = {"lower": model.lower.tolist(), "upper": model.upper.tolist(),
+                "max_velocity": model.max_velocity.tolist()}
+    first, imported = _limits_in_subprocess(tmp_path)
+    assert first == expected and imported  # nothing cached yet: read from the model
+    cache = tmp_path / "demogate" / "audit-robot-limits.json"
+    assert json.loads(cache.read_text())["robots"]["panda"]["mjcf"] == mjcf
+    second, imported = _limits_in_subprocess(tmp_path)
+    assert second == expected and not imported  # the cache answers, MuJoCo is never loaded
+    # A cached entry whose MJCF no longer hashes the same is not trusted, even with plausible numbers in it.
+    content = json.loads(cache.read_text())
+    content["robots"]["panda"].update(mjcf_sha256="0" * 64, lower=[0.0] * 7)
+    cache.write_text(json.dumps(content))
+    third, imported = _limits_in_subprocess(tmp_path)
+    assert third == expected and imported
+    cache.write_text("{not json")
+    assert _limits_in_subprocess(tmp_path) == (expected, True)
+
+
+def test_an_audit_run_loads_no_video_decoder_simulator_or_dataframe_stack(panda_clean, tmp_path):
+    """What makes the audit fast: a run on a LeRobot dataset imports numpy and pyarrow, not PyAV, MuJoCo,
+    pyarrow.compute, numpy.ma, pandas, torch or LeRobot."""
+    heavy = ["av", "mujoco", "pyarrow.compute", "pandas", "torch", "lerobot", "h5py", "numpy.ma"]
+    code = ("import sys; from demogate.audit.cli import main; code = main(sys.argv[1:]); "
+            f"print([m for m in {heavy!r} if m in sys.modules]); sys.exit(code)")
+    env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path / "cache"), "PYTHONPATH": str(REPO)}
+    args = [sys.executable, "-c", code, str(panda_clean), "--robot", "panda", "--json", str(tmp_path / "r.json"),
+            "--md", str(tmp_path / "r.md")]
+    subprocess.run(args, capture_output=True, text=True, cwd=REPO, env=env)  # fills the robot-limits cache
+    proc = subprocess.run(args, capture_output=True, text=True, cwd=REPO, env=env)
+    assert proc.returncode == EXIT_CLEAN, proc.stderr
+    assert proc.stdout.strip() == "[]"
+    assert "videos" in json.loads((tmp_path / "r.json").read_text())["checks_run"]
