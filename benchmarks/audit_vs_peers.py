@@ -234,6 +234,22 @@ def _clean_table(datasets: dict[str, Path], out_dir: Path, env: dict) -> None:
             print(f"  demogate-audit on {name}: {f.text}")
 
 
+def bytecode_note() -> str | None:
+    """Why each demogate-audit run may compile its own source, a cost the peers (compiled wheels) never pay."""
+    audit_dir = REPO / "demogate" / "audit"
+    if not (sys.flags.dont_write_bytecode or os.environ.get("PYTHONDONTWRITEBYTECODE")) or any(
+            (audit_dir / "__pycache__").glob("*.pyc")) or os.environ.get("PYTHONPYCACHEPREFIX"):
+        return None
+    sources = sorted(p for p in audit_dir.glob("*.py") if p.name != "hdf5.py")  # hdf5: HDF5 input only
+    start = time.perf_counter()
+    for source in sources:
+        compile(source.read_text(), str(source), "exec")
+    return (f"note: PYTHONDONTWRITEBYTECODE is set and {audit_dir.relative_to(REPO)} holds no compiled bytecode, so "
+            f"every demogate-audit run above compiled its source ({len(sources)} modules, "
+            f"{(time.perf_counter() - start) * 1e3:.0f} ms here); the peers run from compiled wheels. "
+            "`python -m compileall -q demogate` once removes that cost.")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--frames", type=int, default=900, help="frames per episode (16 episodes, 30 fps)")
@@ -294,6 +310,9 @@ def main(argv: list[str] | None = None) -> int:
                 for name in ("demogate-audit", "demogate-audit-decoded")}
         print(f"\ndemogate-audit's own timer (reading + checks, without interpreter start and imports): "
               f"{work['demogate-audit']:.2f} s, with --decode-video {work['demogate-audit-decoded']:.2f} s")
+        note = bytecode_note()
+        if note:
+            print(note)
         if fastest:
             ours = results[0]
             print(f"fastest peer: {fastest.tool} ({fastest.wall_s:.2f} s); demogate-audit {ours.wall_s:.2f} s: "

@@ -7,6 +7,7 @@ directory, no readable meta/info.json, or an output path inside the audited data
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -51,12 +52,11 @@ def main(argv: list[str] | None = None) -> int:
     robot_name = args.robot
     if robot_name is None:
         from demogate.audit.dataset import INFO
-        from demogate.io import read_json
-        from demogate.errors import InputError
 
+        # Plain json, not demogate.io.read_json: that module imports pydantic (~0.1 s) for nothing here.
         try:
-            declared = read_json(root / INFO).get("robot_type")
-        except (InputError, AttributeError):
+            declared = json.loads((root / INFO).read_text()).get("robot_type")
+        except (OSError, ValueError, AttributeError):
             declared = None
         robot_name = declared if declared in ROBOT_NAMES else None
     report = audit(root, robot_limits(robot_name) if robot_name else None, decode_videos=args.decode_video)

@@ -13,7 +13,6 @@ import hashlib
 import importlib.util
 import json
 import os
-import tempfile
 from functools import cache
 from pathlib import Path
 
@@ -90,6 +89,8 @@ def _load_cache(path: Path, scene: str | None) -> dict:
 
 
 def _store_cache(path: Path, scene: str, robots: dict) -> None:
+    import tempfile  # only when the cache is (re)written
+
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.NamedTemporaryFile("w", dir=path.parent, suffix=".tmp", delete=False) as fh:

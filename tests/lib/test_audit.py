@@ -738,15 +738,17 @@ def test_robot_limits_are_cached_by_their_sources_content(tmp_path):
 
 def test_an_audit_run_loads_no_video_decoder_simulator_or_dataframe_stack(panda_clean, tmp_path):
     """What makes the audit fast: a run on a LeRobot dataset imports numpy and pyarrow, not PyAV, MuJoCo,
-    pyarrow.compute, numpy.ma, pandas, torch or LeRobot."""
-    heavy = ["av", "mujoco", "pyarrow.compute", "pandas", "torch", "lerobot", "h5py", "numpy.ma"]
+    pyarrow.compute, numpy.ma, pydantic, pandas, torch or LeRobot."""
+    heavy = ["av", "mujoco", "pyarrow.compute", "pandas", "torch", "lerobot", "h5py", "numpy.ma", "pydantic"]
     code = ("import sys; from demogate.audit.cli import main; code = main(sys.argv[1:]); "
             f"print([m for m in {heavy!r} if m in sys.modules]); sys.exit(code)")
     env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path / "cache"), "PYTHONPATH": str(REPO)}
     args = [sys.executable, "-c", code, str(panda_clean), "--robot", "panda", "--json", str(tmp_path / "r.json"),
             "--md", str(tmp_path / "r.md")]
     subprocess.run(args, capture_output=True, text=True, cwd=REPO, env=env)  # fills the robot-limits cache
-    proc = subprocess.run(args, capture_output=True, text=True, cwd=REPO, env=env)
-    assert proc.returncode == EXIT_CLEAN, proc.stderr
-    assert proc.stdout.strip() == "[]"
-    assert "videos" in json.loads((tmp_path / "r.json").read_text())["checks_run"]
+    for run in (args, args[:4] + args[6:]):  # --robot panda, and the robot taken from info.json's robot_type
+        proc = subprocess.run(run, capture_output=True, text=True, cwd=REPO, env=env)
+        assert proc.returncode == EXIT_CLEAN, proc.stderr
+        assert proc.stdout.strip() == "[]"
+        report = json.loads((tmp_path / "r.json").read_text())
+        assert {"videos", "joint_units"} <= set(report["checks_run"]) and report["robot"] == "panda"
