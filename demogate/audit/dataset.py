@@ -31,6 +31,8 @@ INFO = "meta/info.json"
 STATS = "meta/stats.json"
 TASKS = "meta/tasks.parquet"
 EPISODES_GLOB = "meta/episodes/*/*.parquet"
+# Parquet files above this size are decoded on Arrow's thread pool (1.9 MB: 5 ms on one thread).
+PARQUET_THREADS_BYTES = 8 << 20
 BOOKKEEPING = ("timestamp", "frame_index", "episode_index", "index", "task_index")
 CAMERA_DTYPES = ("video", "image")
 INFO_REQUIRED = ("codebase_version", "fps", "features", "data_path", "total_episodes")
@@ -153,8 +155,10 @@ def _read_json(ds: AuditDataset, name: str) -> Any:
 
 def _read_parquet(ds: AuditDataset, path: Path, columns: list[str] | None = None) -> pa.Table | None:
     # ParquetFile, not pq.read_table: the latter imports pyarrow.dataset and pandas (half a second per run).
+    # Arrow's thread pools take ~6 ms to start, more than a small file takes to decode on one thread.
     try:
-        return pq.ParquetFile(path).read(columns=columns)
+        return pq.ParquetFile(path).read(columns=columns,
+                                         use_threads=path.stat().st_size > PARQUET_THREADS_BYTES)
     except (pa.ArrowException, OSError) as exc:
         ds.note("structure.parquet_unreadable", path, f"unreadable Parquet ({exc})")
         return None
