@@ -1,4 +1,5 @@
-"""A LeRobotDataset v3 read file by file with pyarrow and PyAV, tolerating damage.
+"""A LeRobotDataset v3 read file by file with pyarrow and the mp4 sample tables (PyAV to decode), tolerating
+damage.
 
 ``LeRobotDataset`` refuses a dataset with a missing meta file or an unreadable shard; an audit must instead
 say which file is broken and go on with the rest. Every read failure becomes a ``structure.*`` finding naming
