@@ -35,9 +35,18 @@ ensure_chromium() {
 }
 ensure_chromium
 
+# An editable install gets no bytecode, and a shell with PYTHONDONTWRITEBYTECODE never writes any, so every
+# process would compile the project's modules again (a wheel's are compiled at install). Compile them here;
+# a module edited later is recompiled in memory as usual.
+compile_project() {
+  .venv/bin/python -m compileall -q -j 0 demogate schemas stages benchmarks scripts >/dev/null \
+    || echo "setup: compileall failed (the project still runs, compiling at import)" >&2
+}
+
 stamp=".venv/.demogate-lock-sha256"
 want=$(sha256sum requirements.lock pyproject.toml | sha256sum | cut -d' ' -f1)
 if [ -x .venv/bin/python ] && [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
+  compile_project
   exit 0
 fi
 py=$(find_python) || { echo "setup: Python 3.12 not found (lerobot 0.6 needs >= 3.12); install it or set PYTHON=" >&2; exit 1; }
@@ -49,3 +58,4 @@ echo "setup: creating .venv with $($py --version)" >&2
 .venv/bin/pip install --quiet --no-deps --no-build-isolation -e .
 .venv/bin/python -c "import lerobot, mujoco, mink, pycolmap, cv2, av, dvc, hydra, torch" || { echo "setup: import check failed" >&2; exit 1; }
 echo "$want" > "$stamp"
+compile_project
