@@ -6,6 +6,9 @@ them. An executor that cannot start (Ray not installed, no cluster at the addres
 submitted; a task that raises or a worker that dies fails the whole map, and the stage's ``atomic_outputs``
 then leaves no partial output.
 
+Tasks whose output depends on what their process did before (``fresh_process_per_task``) each get a
+process of their own that has run nothing else: see ``map_tasks``.
+
 A Ray cluster elsewhere (``executor.ray_address: ray://head:10001`` or ``auto``) must see the same paths: the
 project directory on a shared filesystem, and the same environment on every node.
 """
@@ -56,28 +59,45 @@ def _progress(stage: str | None, done: int, total: int, what: str) -> None:
 
 
 def map_tasks(fn: Callable[..., Any], tasks: Sequence[tuple], cfg: ExecutorConfig, *, stage: str | None = None,
-              labels: Sequence[str] | None = None) -> list[Any]:
-    """``[fn(*args) for args in tasks]`` on the configured executor, results in task order."""
+              labels: Sequence[str] | None = None, fresh_process_per_task: bool = False) -> list[Any]:
+    """``[fn(*args) for args in tasks]`` on the configured executor, results in task order.
+
+    ``fresh_process_per_task``: for tasks whose output depends on the history of the process running them
+    (x264 was seen to encode the same frames differently after other work in the same process). Each task
+    then runs in a new process that exits after it: a spawned pool with ``max_tasks_per_child=1``, or Ray
+    workers with ``max_calls=1``. Even one worker runs in such a child rather than inline, since the
+    caller's own process has a history of its own (imports, renderers, earlier maps) that a task must not
+    see.
+    """
     labels = list(labels) if labels is not None else [str(i) for i in range(len(tasks))]
     if not tasks:
         return []
     if cfg.kind == "ray":
-        return _map_ray(fn, tasks, cfg, stage, labels)
-    if cfg.workers == 1 or len(tasks) == 1:
+        return _map_ray(fn, tasks, cfg, stage, labels, fresh_process_per_task)
+    if not fresh_process_per_task and (cfg.workers == 1 or len(tasks) == 1):
         results = []
         for i, args in enumerate(tasks):
             results.append(fn(*args))
             _progress(stage, i + 1, len(tasks), labels[i])
         return results
-    # forkserver: workers never inherit a parent's threads or open renderers (MuJoCo EGL, torch).
-    context = mp.get_context("forkserver")
-    with ProcessPoolExecutor(min(cfg.workers, len(tasks)), mp_context=context) as pool:
+    if fresh_process_per_task:
+        # spawn: a child that starts from a bare interpreter, the same history for every task.
+        pool_options = dict(mp_context=mp.get_context("spawn"), max_tasks_per_child=1)
+    else:
+        # forkserver: workers never inherit a parent's threads or open renderers (MuJoCo EGL, torch).
+        pool_options = dict(mp_context=mp.get_context("forkserver"))
+    with ProcessPoolExecutor(min(cfg.workers, len(tasks)), **pool_options) as pool:
         futures = [pool.submit(fn, *args) for args in tasks]
-        results = []
-        for i, future in enumerate(futures):
-            results.append(future.result())  # a worker's exception (or death) is raised here
-            _progress(stage, i + 1, len(tasks), labels[i])
-        return results
+        try:
+            results = []
+            for i, future in enumerate(futures):
+                results.append(future.result())  # a worker's exception (or death) is raised here
+                _progress(stage, i + 1, len(tasks), labels[i])
+            return results
+        except BaseException:
+            # The map has failed: tasks not yet started would be thrown away, so do not start them.
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
 
 
 def _start_ray(cfg: ExecutorConfig):
@@ -103,11 +123,14 @@ def _start_ray(cfg: ExecutorConfig):
     return ray, True
 
 
-def _map_ray(fn, tasks, cfg: ExecutorConfig, stage: str | None, labels: list[str]) -> list[Any]:
+def _map_ray(fn, tasks, cfg: ExecutorConfig, stage: str | None, labels: list[str],
+             fresh_process_per_task: bool) -> list[Any]:
     ray, started_here = _start_ray(cfg)
     try:
         # max_retries=0: a crashed worker fails the stage instead of silently re-running an episode.
-        remote = ray.remote(max_retries=0)(fn)
+        # max_calls=1: the worker process exits after its task, so the next task gets a new one.
+        options = dict(max_retries=0, **({"max_calls": 1} if fresh_process_per_task else {}))
+        remote = ray.remote(**options)(fn)
         refs = [remote.remote(*args) for args in tasks]
         position = {ref: i for i, ref in enumerate(refs)}
         results: list[Any] = [None] * len(refs)

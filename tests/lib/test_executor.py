@@ -27,6 +27,16 @@ def fail(x: int) -> int:
     return x
 
 
+_CALLS_IN_THIS_PROCESS = 0
+
+
+def count_calls(x: int) -> tuple[int, int]:
+    """How many tasks this process has run, this one included: what a history-dependent task sees."""
+    global _CALLS_IN_THIS_PROCESS
+    _CALLS_IN_THIS_PROCESS += 1
+    return os.getpid(), _CALLS_IN_THIS_PROCESS
+
+
 CONFIGS = [ExecutorConfig(kind="process", workers=1), ExecutorConfig(kind="process", workers=2),
            ExecutorConfig(kind="ray", workers=2)]
 
@@ -51,6 +61,28 @@ def test_a_dead_worker_fails_the_map(cfg):
 def test_a_task_error_is_raised_as_itself(cfg):
     with pytest.raises(ValueError, match="task 1 is bad"):
         map_tasks(fail, [(x,) for x in range(3)], cfg)
+
+
+@pytest.mark.parametrize("cfg", CONFIGS, ids=lambda c: f"{c.kind}-{c.workers}")
+def test_fresh_process_per_task_runs_every_task_in_a_process_that_ran_nothing_else(cfg, capsys):
+    results = map_tasks(count_calls, [(x,) for x in range(4)], cfg, stage="demo", fresh_process_per_task=True)
+    pids = [pid for pid, _ in results]
+    assert [calls for _, calls in results] == [1, 1, 1, 1]
+    assert len(set(pids)) == 4 and os.getpid() not in pids  # even one worker never runs a task inline
+    assert capsys.readouterr().err.count("[demo] ") == 4
+
+
+def test_without_fresh_processes_a_worker_carries_its_history():
+    """The case the option exists for: one inline worker sees the tasks that ran before."""
+    results = map_tasks(count_calls, [(x,) for x in range(3)], ExecutorConfig(kind="process", workers=1))
+    calls = [c for _, c in results]
+    assert calls == list(range(calls[0], calls[0] + 3)) and {pid for pid, _ in results} == {os.getpid()}
+
+
+@pytest.mark.parametrize("cfg", CONFIGS, ids=lambda c: f"{c.kind}-{c.workers}")
+def test_a_task_error_in_a_fresh_process_is_raised_as_itself(cfg):
+    with pytest.raises(ValueError, match="task 1 is bad"):
+        map_tasks(fail, [(x,) for x in range(3)], cfg, fresh_process_per_task=True)
 
 
 def test_no_cluster_at_the_address_fails_before_any_work(tmp_path):
