@@ -3,9 +3,9 @@
 stages:
   capture_sim:
     cmd: python -m stages.capture_sim
-    deps: [stages/capture_sim.py, demogate/sim, demogate/recorder.py, demogate/faults.py, demogate/clocks.py,
-           demogate/calibration.py, demogate/video.py, demogate/timing.py, schemas]
-    params: [robot, task, capture]
+    deps: [stages/capture_sim.py, demogate/executor.py, demogate/sim, demogate/recorder.py, demogate/faults.py,
+           demogate/clocks.py, demogate/calibration.py, demogate/video.py, demogate/timing.py, schemas]
+    params: [robot, task, capture, executor]
     outs: [data/capture, data/capture_truth]
     metrics: [{summaries/capture_sim.json: {cache: false}}]
   ingest:

@@ -191,7 +191,6 @@ capture:
   label_disagreement_rate: 0.0
   scenarios: []
   faults: []
-  workers: 2
 ingest:
   max_seq_gap_fraction: 0.5
 calibrate:

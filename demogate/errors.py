@@ -11,3 +11,15 @@ class InputError(Exception):
         self.field = field
         location = f"{self.file}: {field}" if field else self.file
         super().__init__(f"{location}: {message}")
+
+    def __reduce__(self):
+        # Rebuilt from its state, not by calling __init__ again (whose arguments differ between subclasses),
+        # so an error raised in a worker process reaches the stage as itself.
+        return _restore, (type(self), self.args, self.__dict__)
+
+
+def _restore(cls: type[InputError], args: tuple, state: dict) -> InputError:
+    error = Exception.__new__(cls)
+    error.args = args
+    error.__dict__.update(state)
+    return error

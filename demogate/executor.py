@@ -140,7 +140,11 @@ def _map_ray(fn, tasks, cfg: ExecutorConfig, stage: str | None, labels: list[str
             i = position[ready[0]]
             try:
                 results[i] = ray.get(ready[0])
-            except ray.exceptions.RayTaskError as why:  # the task's own exception, re-raised as itself
+            except ray.exceptions.RayTaskError as why:
+                # The task's own exception, re-raised as itself (an InputError keeps its one-line message
+                # for the stage); the worker's traceback stays attached as its cause.
+                if isinstance(why.cause, BaseException):
+                    raise why.cause from why
                 raise why.as_instanceof_cause() from None
             done += 1
             _progress(stage, done, len(refs), labels[i])

@@ -51,3 +51,11 @@ def span(name: str) -> Iterator[None]:
         yield
     finally:
         timings.spans[name] = timings.spans.get(name, 0.0) + time.perf_counter() - start
+
+
+def add_to_span(name: str, seconds: float) -> None:
+    """Credit ``seconds`` measured some other way to span ``name`` (e.g. a caller's share of the wall time of
+    work that ran in parallel elsewhere); outside a recording, nothing."""
+    timings = _ACTIVE.get()
+    if timings is not None:
+        timings.spans[name] = timings.spans.get(name, 0.0) + seconds

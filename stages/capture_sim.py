@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import itertools
 import multiprocessing as mp
+import time
 import uuid as uuidlib
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -25,12 +26,14 @@ import cv2
 import numpy as np
 from pydantic import Field, field_validator, model_validator
 
+from demogate.errors import InputError
+from demogate.executor import ExecutorConfig, map_tasks
 from demogate.faults import faults_for_episode
 from demogate.io import write_json, write_model
 from demogate.recorder import RECORDER_VERSION, CameraRegime, ClockTruth, EpisodeContext, record_episode
 from demogate.video import encode_video
-from demogate.stage import atomic_outputs, load_params, progress, run_stage
-from demogate.timing import recording, span
+from demogate.stage import atomic_outputs, load_params, run_stage
+from demogate.timing import add_to_span, recording, span
 from schemas.common import StrictModel
 from schemas.config import RobotConfig, TaskCard
 from schemas.faults import FaultSpec
@@ -211,13 +214,13 @@ class CaptureConfig(StrictModel):
     bounded_first_block: BoundedBlockConfig
     scenarios: list[ScenarioConfig]
     faults: list[FaultSpec] = Field(description="defects injected into what the recorder writes; see schemas/faults.py")
-    workers: int = Field(ge=1)
 
 
 class CaptureParams(StrictModel):
     robot: RobotConfig
     task: TaskCard
     capture: CaptureConfig
+    executor: ExecutorConfig
 
     @model_validator(mode="after")
     def _consistent(self) -> "CaptureParams":
@@ -393,12 +396,34 @@ def simulate_and_record(params: CaptureParams, item: dict, t_host_start: float, 
     return truth
 
 
-def _simulate_job(args):
+def capture_episode(params_json: str, item: dict, t_host_start: float, scene_camera: list, wrist_camera: list,
+                    out_dir: str) -> tuple[dict, dict[str, float]]:
+    """One episode as one executor task: simulate and render it from the cameras where their mounts have
+    crept to at its start, record it and encode its videos into ``out_dir/episodes/<uuid>/``.
+
+    Returns its ground truth (without the camera truth, which the session's mounts give) and its own time
+    spans (``simulate_render``, ``video_encode``, ``task``, in seconds).
+
+    Raw records must be byte-identical for the same config and seed. x264 output depends on what its
+    process did before: encoded in the process that rendered them, the same wrist frames (same sha256)
+    gave different MP4 bytes from run to run, while a freshly spawned process gives the same bytes every
+    time. So every video is encoded in a spawned process of its own (~0.3-0.5 s each here), and the task
+    itself must run in a process that has run nothing else (``fresh_process_per_task``)."""
     from demogate.sim.episode import simulate_episode
 
-    params_json, item, scene_camera, wrist_camera = args
-    return simulate_episode(sim_spec(CaptureParams.model_validate_json(params_json), item, np.array(scene_camera),
-                                     np.array(wrist_camera)))
+    with recording() as timings, \
+            ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"), max_tasks_per_child=1) as encoder:
+
+        def encode(path, frames, **kwargs):
+            with span("video_encode"):
+                encoder.submit(encode_video, path, frames, **kwargs).result()
+
+        with span("task"):
+            params = CaptureParams.model_validate_json(params_json)
+            with span("simulate_render"):
+                sim = simulate_episode(sim_spec(params, item, np.array(scene_camera), np.array(wrist_camera)))
+            truth = record(params, item, t_host_start, sim, Path(out_dir), encode)
+    return truth, timings.spans
 
 
 # --------------------------------------------------------------------------------------------------
@@ -510,14 +535,26 @@ class WristCameraMount(CameraMount):
                          t_mount)
 
 
-def _board_job(args):
-    """Render one block's calibration captures (fresh process: see capture_session). Returns
+def capture_block_boards(params_json: str, block: int, scene_id: str, times: dict[str, float], block_id: str,
+                         operator_id: str, out_dir: str) -> tuple[list[CalibrationCapture], dict, dict[str, float]]:
+    """One block's calibration captures as one executor task: render them and write their PNG files under
+    ``out_dir/calibration/``. Returns their records, their ground truth (capture names not yet prefixed by
+    the block) and the task's own time spans, as ``capture_episode`` does."""
+    with recording() as timings:
+        with span("task"):
+            params = CaptureParams.model_validate_json(params_json)
+            with span("simulate_render"):
+                captures, truth = render_board_captures(params, block, scene_id, times)
+            records = write_captures(params, block_id, operator_id, captures, Path(out_dir))
+    return records, truth, timings.spans
+
+
+def render_board_captures(params: CaptureParams, block: int, scene_id: str, times: dict[str, float]):
+    """Render one block's calibration captures. Returns
     ({capture name: {purpose, camera, target, t_host, images, joint_positions}}, ground truth)."""
     from demogate.calibration import invert, scale_intrinsics
     from demogate.sim.board import BoardSpec, CalibrationRig, FixtureSpec, plan_hand_eye_poses
 
-    params_json, block, scene_id, times = args
-    params = CaptureParams.model_validate_json(params_json)
     cal = params.capture.calibration
     board = BoardSpec(inner_corners=tuple(cal.board.inner_corners), square_m=cal.board.square_m)
     fixture = FixtureSpec(fixture_id=cal.fixture.fixture_id, version=cal.fixture.version,
@@ -534,8 +571,8 @@ def _board_job(args):
     def scene_capture(name, purpose, n_frames, t):
         rig.set_scene_camera(mount.pose(t))
         if not rig.board_in_view("scene", T_world_board):
-            raise RuntimeError(f"fixture board not fully visible from the scene camera of {scene_id}; "
-                               "move capture.calibration.fixture")
+            raise InputError("params.yaml", f"fixture board not fully visible from the scene camera of {scene_id}; "
+                             "move it", field="capture.calibration.fixture")
         captures[name] = {"purpose": purpose, "camera": "scene", "target": "fixture_board", "t_host": t,
                           "images": [rig.render("scene", cal.pixel_noise, rng) for _ in range(n_frames)]}
         truth["captures"][name] = {"t_host": t, "T_world_camera": mount.pose(t).tolist()}
@@ -547,8 +584,8 @@ def _board_job(args):
         for q in joints_probe:
             rig.set_arm(q)
             if not rig.board_in_view("wrist", T_world_board):
-                raise RuntimeError(f"fixture board left the wrist view of a probe pose in block {block}; "
-                                   "the wrist mount moved too far (capture.calibration.wrist_mount)")
+                raise InputError("params.yaml", f"fixture board left the wrist view of a probe pose in block {block}; "
+                                 "the wrist mount moved too far", field="capture.calibration.wrist_mount")
             images.append(rig.render("wrist", cal.pixel_noise, rng))
             wrist_poses.append(rig.T_world_camera("wrist").tolist())
         T_tcp_wrist_now = invert(rig.T_world_site("tcp")) @ rig.T_world_camera("wrist")
@@ -651,6 +688,25 @@ def coverage_table(plan: list[dict], truths: list[dict], cap: CaptureConfig) -> 
             "empty_cells": empty}
 
 
+def _run_task(task, *args):
+    # Episodes and board captures go through one map, so no worker idles between the two kinds of task.
+    return task(*args)
+
+
+def record_task_spans(map_wall_s: float, task_spans: list[dict[str, float]]) -> None:
+    """Credit the caller's timings with the wall time the stage spent rendering and encoding.
+
+    The tasks run in other processes, possibly several at once, so their own spans do not add up to the
+    stage's wall time. The wall time the stage waited on the map is split in the proportions the tasks
+    measured: ``simulate_render`` gets map wall time x (rendering seconds of all tasks / task seconds of all
+    tasks), ``video_encode`` likewise; the rest (recording, writing Parquet and PNG files) is neither.
+    Process start-up lies outside every task's own time, so it is shared out in the same proportions."""
+    busy = sum(s.get("task", 0.0) for s in task_spans)
+    for name in ("simulate_render", "video_encode"):
+        share = sum(s.get(name, 0.0) for s in task_spans) / busy if busy > 0 else 0.0
+        add_to_span(name, map_wall_s * share)
+
+
 def capture_session(params: CaptureParams, out_dir: Path, truth_dir: Path) -> dict:
     cap = params.capture
     plan = plan_episodes(params)
@@ -663,39 +719,27 @@ def capture_session(params: CaptureParams, out_dir: Path, truth_dir: Path) -> di
               for bid, it in first_item.items()}
     wrist_mounts = {bid: WristCameraMount(params, it["block"], schedule[it["block"]]["mount"])
                     for bid, it in first_item.items()}
+    # Raw records must be byte-identical for the same config and seed, whichever executor runs the tasks.
+    # x264 output depends on what its process did before (see capture_episode), so every task, episodes and
+    # board captures alike, runs in a process of its own that has run nothing else.
+    # Each episode renders from the cameras where their mounts have crept to at its start.
+    tasks = [(capture_episode, params_json, item, t, mounts[item["block_id"]].pose(t).tolist(),
+              wrist_mounts[item["block_id"]].pose(t).tolist(), str(out_dir)) for item, t in zip(plan, starts)]
+    tasks += [(capture_block_boards, params_json, it["block"], it["scene"], schedule[it["block"]], bid,
+               it["operator_id"], str(out_dir)) for bid, it in first_item.items()]
+    labels = [item["uuid"] for item in plan] + [f"{bid} calibration" for bid in block_ids]
+    started = time.perf_counter()
+    results = map_tasks(_run_task, tasks, params.executor, stage="capture_sim", labels=labels,
+                        fresh_process_per_task=True)
+    record_task_spans(time.perf_counter() - started, [r[-1] for r in results])
     truths, blocks = [], []
-    # Raw records must be byte-identical for the same config and seed. x264 output was seen to
-    # depend on what its process had rendered or encoded before, so every video is encoded in a
-    # fresh process of its own; rendering runs in fresh worker processes too.
-    fresh = dict(mp_context=mp.get_context("spawn"), max_tasks_per_child=1)
-    with ProcessPoolExecutor(min(cap.workers, len(plan)), **fresh) as pool, \
-            ProcessPoolExecutor(1, **fresh) as encoder:
-
-        def encode(path, frames, **kwargs):
-            with span("video_encode"):
-                encoder.submit(encode_video, path, frames, **kwargs).result()
-
-        # Each episode renders from the cameras where their mounts have crept to at its start.
-        episodes = pool.map(_simulate_job, [(params_json, item, mounts[item["block_id"]].pose(t).tolist(),
-                                             wrist_mounts[item["block_id"]].pose(t).tolist())
-                                            for item, t in zip(plan, starts)])
-        # Calibration captures queue behind the episodes in the same workers.
-        board_jobs = [pool.submit(_board_job, (params_json, it["block"], it["scene"], schedule[it["block"]]))
-                      for it in first_item.values()]
-        for i, (item, t_start) in enumerate(zip(plan, starts)):
-            with span("simulate_render"):  # waiting for the workers: physics is a small share of it
-                sim = next(episodes)
-            truth = record(params, item, t_start, sim, out_dir, encode)
-            truth["scene_camera"] = mounts[item["block_id"]].episode_truth(t_start, truth["duration_s"])
-            truth["wrist_camera"] = wrist_mounts[item["block_id"]].episode_truth(t_start, truth["duration_s"])
-            truths.append(truth)
-            progress("capture_sim", i + 1, len(plan), item["uuid"])
-        with span("simulate_render"):
-            boards = [job.result() for job in board_jobs]
+    for (truth, _spans), item, t_start in zip(results, plan, starts):
+        truth["scene_camera"] = mounts[item["block_id"]].episode_truth(t_start, truth["duration_s"])
+        truth["wrist_camera"] = wrist_mounts[item["block_id"]].episode_truth(t_start, truth["duration_s"])
+        truths.append(truth)
     cameras_by_block = {}
-    for block_id, (captures, camera_truth) in zip(block_ids, boards):
+    for block_id, (records, camera_truth, _spans) in zip(block_ids, results[len(plan):]):
         items = [item for item in plan if item["block_id"] == block_id]
-        records = write_captures(params, block_id, first_item[block_id]["operator_id"], captures, out_dir)
         blocks.append(CollectionBlock(block_id=block_id, episode_uuids=[i["uuid"] for i in items], captures=records))
         camera_truth["captures"] = {f"{block_id}_{name}": v for name, v in camera_truth["captures"].items()}
         in_block = {i["uuid"] for i in items}

@@ -54,4 +54,3 @@ bounded_first_block:          # Gate C: the session's first block under reduced 
 label_disagreement_rate: 0.0   # share of episodes whose operator label contradicts the evaluator
 scenarios: []                 # scripted events by plan position; see conf/experiment/incidents.yaml
 faults: []                    # injected defects by plan position; see conf/experiment/faults.yaml
-workers: 2

@@ -6,6 +6,7 @@ import sys
 
 import pytest
 
+from demogate.errors import InputError
 from demogate.executor import ExecutorConfig, ExecutorUnavailable, map_tasks
 
 
@@ -24,6 +25,12 @@ def die(x: int) -> int:
 def fail(x: int) -> int:
     if x == 1:
         raise ValueError(f"task {x} is bad")
+    return x
+
+
+def reject(x: int) -> int:
+    if x == 1:
+        raise InputError("episodes/1/force.parquet", "wrench has 5 columns, not 6", field="wrench")
     return x
 
 
@@ -83,6 +90,14 @@ def test_without_fresh_processes_a_worker_carries_its_history():
 def test_a_task_error_in_a_fresh_process_is_raised_as_itself(cfg):
     with pytest.raises(ValueError, match="task 1 is bad"):
         map_tasks(fail, [(x,) for x in range(3)], cfg, fresh_process_per_task=True)
+
+
+@pytest.mark.parametrize("cfg", CONFIGS[1:], ids=lambda c: f"{c.kind}-{c.workers}")
+def test_bad_input_found_in_a_worker_reaches_the_stage_naming_file_and_field(cfg):
+    with pytest.raises(InputError) as caught:
+        map_tasks(reject, [(x,) for x in range(3)], cfg)
+    assert (caught.value.file, caught.value.field) == ("episodes/1/force.parquet", "wrench")
+    assert str(caught.value).startswith("episodes/1/force.parquet: wrench: wrench has 5 columns")
 
 
 def test_no_cluster_at_the_address_fails_before_any_work(tmp_path):
