@@ -12,6 +12,8 @@ Rows (each a ratio against a baseline measured in the same run, or a count, sinc
 - ``memory``: convert's peak RSS (``ru_maxrss`` of a fresh process) on the project's admitted episodes
   repeated 1x, 4x and 10x (``convert_throughput.build_view``); convert is the per-episode stage that
   holds the most per-episode data (decoded frames of every camera).
+- ``scale_out``: ``benchmarks.scale_out`` (capture_sim's session with 2 executor workers vs 1, outputs
+  byte-identical; the tiny experiment with 2 episodes per cell, 1 with ``--quick``).
 - ``noop``: no-op ``dvc repro`` time, and the upstream stages DVC would rerun after an evaluate-only param
   change (``dvc repro --dry``), in a temporary git + DVC copy of ``--project`` with its outputs.
 
@@ -248,7 +250,30 @@ def memory_scaling(opts: Options) -> Row:
 
 
 # ------------------------------------------------------------------------------------------------
-# Row 6: no-op dvc repro, and what an evaluate-only change reruns
+# Row 6: capture_sim with 2 executor workers vs 1
+# ------------------------------------------------------------------------------------------------
+
+def scale_out(opts: Options) -> Row:
+    from benchmarks.scale_out import measure_speedup
+
+    episodes_per_cell = 1 if opts.quick else 2
+    work = opts.work / "scale_out"
+    remove_tree(work)
+    result = measure_speedup(work, episodes_per_cell, workers=2)
+    remove_tree(work)
+    w = result["wall_s"]
+    return Row("scale_out", f"capture_sim wall time, 2 executor workers vs 1 ({result['episodes']} episodes + "
+               f"{result['calibration_blocks']} calibration blocks, tiny config)",
+               f"{result['speedup']:.2f}x ({w['1']:.0f} vs {w['2']:.0f} s)", f">= {result['target']}x",
+               result["met"], _py("-m", "benchmarks.scale_out", "--episodes-per-cell", str(episodes_per_cell)),
+               reason=f"{result['files_identical']} output files byte-identical; load average (1, 5, 15 min) "
+                      f"{result['load_average_before']} before, {result['load_average_after']} after, "
+                      f"{result['cpus']} CPUs",
+               data=result)
+
+
+# ------------------------------------------------------------------------------------------------
+# Row 7: no-op dvc repro, and what an evaluate-only change reruns
 # ------------------------------------------------------------------------------------------------
 
 def finished_copy(project: Path, repo: Path) -> Path:
@@ -334,14 +359,15 @@ def noop_repro(opts: Options) -> Row:
 
 ROWS: dict[str, Callable[[Options], Row]] = {
     "repro_share": repro_share, "align": align_vs_reference, "audit": audit_vs_fastest_peer,
-    "convert": convert_vs_add_frame, "memory": memory_scaling, "noop": noop_repro,
+    "convert": convert_vs_add_frame, "memory": memory_scaling, "scale_out": scale_out, "noop": noop_repro,
 }
 FIGURES = {"repro_share": "share of `dvc repro` wall time outside rendering and video encoding",
            "align": "align vs per-frame reference", "audit": "audit vs fastest peer",
            "convert": "convert vs plain per-frame add_frame", "memory": "convert peak RSS at 1x / 4x / 10x",
+           "scale_out": "capture_sim wall time, 2 executor workers vs 1",
            "noop": "no-op `dvc repro` time; upstream stages rerun after an evaluate-only change"}
 TARGETS = {"repro_share": "<= 15%", "align": ">= 100x", "audit": ">= 3x and more defects",
-           "convert": "> 1x (no target set)", "memory": "10x <= 1.2x", "noop": "<= 2 s; 0"}
+           "convert": "> 1x (no target set)", "memory": "10x <= 1.2x", "scale_out": ">= 1.7x", "noop": "<= 2 s; 0"}
 
 
 def measure_row(key: str, opts: Options) -> Row:

@@ -216,14 +216,15 @@ class CaptureConfig(StrictModel):
     faults: list[FaultSpec] = Field(description="defects injected into what the recorder writes; see schemas/faults.py")
 
 
-class CaptureParams(StrictModel):
+class SessionParams(StrictModel):
+    """What the session is: enough to plan its episodes and build their simulator specs (evaluate does)."""
+
     robot: RobotConfig
     task: TaskCard
     capture: CaptureConfig
-    executor: ExecutorConfig
 
     @model_validator(mode="after")
-    def _consistent(self) -> "CaptureParams":
+    def _consistent(self) -> "SessionParams":
         """Cross-section checks; each error names the key a person has to fix."""
         from demogate.sim.scene import INITIAL_STATE_BINS, PHYSICS_TIMESTEP_S, SCENES
 
@@ -266,7 +267,13 @@ class CaptureParams(StrictModel):
         return self
 
 
-def plan_episodes(params: CaptureParams) -> list[dict]:
+class CaptureParams(SessionParams):
+    """The session and the executor that captures it (per-episode tasks; outputs do not depend on it)."""
+
+    executor: ExecutorConfig
+
+
+def plan_episodes(params: SessionParams) -> list[dict]:
     """Deterministic plan: one collection block per operator and scene (a new scene means a new
     camera setup, hence a new calibration epoch); UUIDs derive from the session and the cell."""
     cap = params.capture
@@ -283,7 +290,7 @@ def plan_episodes(params: CaptureParams) -> list[dict]:
     return plan
 
 
-def safety_limits(params: CaptureParams, item: dict) -> SafetyLimitsRecord:
+def safety_limits(params: SessionParams, item: dict) -> SafetyLimitsRecord:
     """The limits in force for this episode: the robot's, or the reduced ones of a bounded first block."""
     robot, bounded = params.robot.safety, params.capture.bounded_first_block
     if bounded.enabled and item["block"] == 0:
@@ -294,7 +301,7 @@ def safety_limits(params: CaptureParams, item: dict) -> SafetyLimitsRecord:
                               velocity_scale=robot.velocity_scale, force_limit_n=robot.force_limit_n, bounded=False)
 
 
-def sim_spec(params: CaptureParams, item: dict, scene_camera: np.ndarray | None = None,
+def sim_spec(params: SessionParams, item: dict, scene_camera: np.ndarray | None = None,
              wrist_camera: np.ndarray | None = None):
     """Translate params (robot, task card, capture) into the simulator's episode spec.
 
@@ -354,7 +361,7 @@ def scenario_fields(cap: CaptureConfig, position: int) -> dict:
     return fields
 
 
-def episode_context(params: CaptureParams, item: dict, t_host_start: float) -> EpisodeContext:
+def episode_context(params: SessionParams, item: dict, t_host_start: float) -> EpisodeContext:
     cap = params.capture
     return EpisodeContext(
         episode_uuid=item["uuid"], session_id=cap.session_id, block_id=item["block_id"],
@@ -369,7 +376,7 @@ def episode_context(params: CaptureParams, item: dict, t_host_start: float) -> E
     )
 
 
-def record(params: CaptureParams, item: dict, t_host_start: float, sim, out_dir: Path, encode=encode_video) -> dict:
+def record(params: SessionParams, item: dict, t_host_start: float, sim, out_dir: Path, encode=encode_video) -> dict:
     truth = record_episode(sim, episode_context(params, item, t_host_start), out_dir / "episodes" / item["uuid"],
                            encode)
     truth["duration_s"] = float(sim.joint_state.t[-1])
@@ -382,8 +389,8 @@ def record(params: CaptureParams, item: dict, t_host_start: float, sim, out_dir:
     return truth
 
 
-def simulate_and_record(params: CaptureParams, item: dict, t_host_start: float, out_dir: Path) -> dict:
-    """Both halves in this process: fine for inspection, but see capture_session for byte-identical videos."""
+def simulate_and_record(params: SessionParams, item: dict, t_host_start: float, out_dir: Path) -> dict:
+    """Both halves in this process: fine for inspection, but see capture_episode for byte-identical videos."""
     from demogate.sim.episode import simulate_episode
 
     t_mount = block_schedule(params)[item["block"]]["mount"]
@@ -446,7 +453,7 @@ def episode_starts(plan: list[dict]) -> list[float]:
     return [100.0 + EPISODE_SLOT_S * item["position"] + BLOCK_CALIBRATION_S * item["block"] for item in plan]
 
 
-def block_schedule(params: CaptureParams) -> dict[int, dict[str, float]]:
+def block_schedule(params: SessionParams) -> dict[int, dict[str, float]]:
     """Host times of each block's mount and calibration captures, by block index."""
     plan = plan_episodes(params)
     spans: dict[int, list[float]] = {}
@@ -508,7 +515,7 @@ class SceneCameraMount(CameraMount):
 
     parent = "world"
 
-    def __init__(self, params: CaptureParams, block: int, scene_id: str, t_mount: float):
+    def __init__(self, params: SessionParams, block: int, scene_id: str, t_mount: float):
         from demogate.calibration import make_transform
         from demogate.sim.scene import SCENES, look_at_quat, quat_to_mat
 
@@ -524,7 +531,7 @@ class WristCameraMount(CameraMount):
 
     parent = "gripper"
 
-    def __init__(self, params: CaptureParams, block: int, t_mount: float):
+    def __init__(self, params: SessionParams, block: int, t_mount: float):
         from demogate.calibration import invert
         from demogate.sim.board import camera_mount_transform
         from demogate.sim.scene import get_robot, tcp_in_gripper_root, wrist_camera_design
@@ -549,7 +556,7 @@ def capture_block_boards(params_json: str, block: int, scene_id: str, times: dic
     return records, truth, timings.spans
 
 
-def render_board_captures(params: CaptureParams, block: int, scene_id: str, times: dict[str, float]):
+def render_board_captures(params: SessionParams, block: int, scene_id: str, times: dict[str, float]):
     """Render one block's calibration captures. Returns
     ({capture name: {purpose, camera, target, t_host, images, joint_positions}}, ground truth)."""
     from demogate.calibration import invert, scale_intrinsics
@@ -642,7 +649,7 @@ def render_board_captures(params: CaptureParams, block: int, scene_id: str, time
     return captures, truth
 
 
-def write_captures(params: CaptureParams, block_id: str, operator_id: str, captures: dict, out_dir: Path):
+def write_captures(params: SessionParams, block_id: str, operator_id: str, captures: dict, out_dir: Path):
     """PNG files under calibration/<capture_id>/ and their records; the fixture pose is the surveyed one."""
     cal = params.capture.calibration
     from demogate.sim.board import FixtureSpec

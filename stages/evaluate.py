@@ -34,7 +34,7 @@ from schemas.metrics import ClosedLoopMetrics, ClosedLoopTrial, EvalMetrics, Off
 from schemas.release import ReleaseManifest
 from schemas.split import SplitManifest
 # The config -> simulator translation belongs to capture_sim; trials use the same cell, rates and limits.
-from stages.capture_sim import CaptureConfig, CaptureParams, plan_episodes, sim_spec
+from stages.capture_sim import CaptureConfig, SessionParams, plan_episodes, sim_spec
 
 RELEASE = Path("data/release")
 SPLITS = Path("data/splits")
@@ -159,7 +159,7 @@ def run_closed_loop(params: EvaluateParams, manifest: ReleaseManifest, splits: d
     from demogate.sim.scene import SCENES
 
     cfg = params.evaluate.closed_loop
-    capture_params = CaptureParams(robot=params.robot, task=params.task, capture=params.capture)
+    capture_params = SessionParams(robot=params.robot, task=params.task, capture=params.capture)
     plan = plan_episodes(capture_params)
     base = dataclasses.replace(sim_spec(capture_params, plan[0]), max_duration_s=cfg.max_duration_s)
     base = dataclasses.replace(base, **{k: None for k in ("intervention", "controller_stall",

@@ -49,8 +49,8 @@ def run_rows(project: Path, work: Path, rows: list[str]) -> tuple[subprocess.Com
 def test_quick_run_fills_the_measured_rows(tiny_project, tmp_path):
     """Every row but the two that need a DVC-run project (test_dag.py runs `noop` on one; `repro_share` is a
     whole extra `dvc repro`, run by hand)."""
-    proc, rows = run_rows(tiny_project, tmp_path, ["align", "audit", "convert", "memory"])
-    assert sorted(r["key"] for r in rows) == ["align", "audit", "convert", "memory"] and len(ROWS) == 6
+    proc, rows = run_rows(tiny_project, tmp_path, ["align", "audit", "convert", "memory", "scale_out"])
+    assert sorted(r["key"] for r in rows) == ["align", "audit", "convert", "memory", "scale_out"] and len(ROWS) == 7
     for r in rows:
         assert r["command"], r
         if r["value"] is None:  # only a stated reason may stand in for a figure, never a failure

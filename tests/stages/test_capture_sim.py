@@ -1,5 +1,4 @@
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +10,8 @@ from demogate.io import column_array, read_model, read_table, sha256_file
 from demogate.recorder import CameraRegime, camera_keep_mask
 from demogate.stage import load_params
 from stages.capture_sim import CaptureParams
-from tests.helpers import ROOT, copy_project, edited_params, run_stage
+from demogate.stage import EXIT_BAD_INPUT
+from tests.helpers import ROOT, edited_params, run_stage, snapshot
 from demogate.video import probe_video
 from schemas.raw import EpisodeRecord, SessionRecord
 from schemas.streams import expected_streams
@@ -140,17 +140,47 @@ def test_coverage_table_lists_cells_and_empty_cells(tiny_project):
     assert coverage["axes"][0] == "operator" and isinstance(coverage["empty_cells"], list)
 
 
-@pytest.mark.slow
-def test_same_config_and_seed_give_byte_identical_raw_records(tiny_project, tmp_path):
-    again = copy_project(tmp_path / "again")
-    shutil.copy2(tiny_project / "params.yaml", again / "params.yaml")
-    run_stage(again, "capture_sim")
+def file_digests(root: Path) -> dict[str, str]:
+    return {str(p.relative_to(root)): sha256_file(p) for p in sorted(root.rglob("*")) if p.is_file()}
 
-    def digests(root):
-        return {str(p.relative_to(root)): sha256_file(p) for p in sorted(root.rglob("*")) if p.is_file()}
 
-    first, second = digests(tiny_project / "data/capture"), digests(again / "data/capture")
-    assert first == second and len(first) > 20
+@pytest.mark.parametrize("kind,workers", [("process", 1), pytest.param("ray", 2, marks=pytest.mark.slow)])
+def test_same_config_and_seed_give_byte_identical_raw_records_whichever_executor_runs_them(tiny_project, tmp_path,
+                                                                                            kind, workers):
+    """The tiny session was captured by the stage on the default local pool (2 workers); one worker and a
+    local Ray cluster must write the same bytes, raw session and ground truth alike. (Ray is slow: a fresh
+    worker process per task, ~2 min here under load.)"""
+    from demogate.executor import ExecutorConfig
+    from stages.capture_sim import capture_session
+
+    params = load_params(CaptureParams, tiny_project / "params.yaml")
+    assert params.executor.kind == "process" and params.executor.workers == 2
+    params = params.model_copy(update={"executor": ExecutorConfig(kind=kind, workers=workers)})
+    capture_session(params, tmp_path / "capture", tmp_path / "capture_truth")
+    for name in ("capture", "capture_truth"):
+        reference = file_digests(tiny_project / "data" / name)
+        assert file_digests(tmp_path / name) == reference
+        assert len(reference) > (20 if name == "capture" else 2)
+
+
+def test_a_failing_task_fails_the_stage_and_leaves_the_outputs_untouched(project_copy):
+    """A fixture the scene camera cannot see is refused by the calibration-capture task, in its worker:
+    the stage exits naming the key, and the previous session stays as it was."""
+    import yaml
+
+    path = project_copy / "params.yaml"
+    params = yaml.safe_load(path.read_text())
+    params["capture"].update(roster=params["capture"]["roster"][:1], object_instances=["peg_square_20"])
+    params["capture"]["calibration"]["fixture"]["centre_m"] = [3.0, 3.0, 0.06]
+    path.write_text(yaml.safe_dump(params))
+    outputs = [project_copy / "data/capture", project_copy / "data/capture_truth",
+               project_copy / "summaries/capture_sim.json"]
+    before = snapshot(outputs)
+    proc = run_stage(project_copy, "capture_sim", check=False)
+    assert proc.returncode == EXIT_BAD_INPUT, proc.stderr[-3000:]
+    assert "capture_sim: error: params.yaml: capture.calibration.fixture: fixture board not fully visible" in proc.stderr
+    assert snapshot(outputs) == before
+    assert not [p for p in (project_copy / "data").iterdir() if p.name.startswith(".capture")]  # no staging left
 
 
 @pytest.mark.parametrize("scenario,expected_states,event", [
