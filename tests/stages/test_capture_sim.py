@@ -163,6 +163,23 @@ def test_same_config_and_seed_give_byte_identical_raw_records_whichever_executor
         assert len(reference) > (20 if name == "capture" else 2)
 
 
+def test_render_and_encode_spans_share_out_the_wall_time_waited_on_the_tasks():
+    from demogate.timing import recording
+    from stages.capture_sim import record_task_spans
+
+    with recording() as timings:
+        # Two tasks of 4 s each, run in parallel within 5 s of wall time: 5 of 8 task seconds rendered.
+        record_task_spans(5.0, [{"task": 4.0, "simulate_render": 2.0, "video_encode": 1.0},
+                                {"task": 4.0, "simulate_render": 3.0}])
+    assert timings.spans == pytest.approx({"simulate_render": 5.0 * 5 / 8, "video_encode": 5.0 * 1 / 8})
+
+
+def test_the_summary_says_how_long_the_stage_waited_on_rendering_and_encoding(tiny_project):
+    timings = json.loads((tiny_project / "summaries/capture_sim.json").read_text())["timings"]
+    assert timings["simulate_render_s"] > 0 and timings["video_encode_s"] > 0
+    assert timings["simulate_render_s"] + timings["video_encode_s"] < timings["total_s"]
+
+
 def test_a_failing_task_fails_the_stage_and_leaves_the_outputs_untouched(project_copy):
     """A fixture the scene camera cannot see is refused by the calibration-capture task, in its worker:
     the stage exits naming the key, and the previous session stays as it was."""
