@@ -268,7 +268,8 @@ def scale_out(opts: Options) -> Row:
                result["met"], _py("-m", "benchmarks.scale_out", "--episodes-per-cell", str(episodes_per_cell)),
                reason=f"{result['files_identical']} output files byte-identical; load average (1, 5, 15 min) "
                       f"{result['load_average_before']} before, {result['load_average_after']} after, "
-                      f"{result['cpus']} CPUs",
+                      f"{result['cpus']} CPUs; host parallelism before / after {result['host_parallelism']} "
+                      "(2 CPU-bound processes together vs in turn; 2.0 on idle cores)",
                data=result)
 
 
