@@ -11,8 +11,9 @@ stages:
   ingest:
     cmd: python -m stages.ingest
     # The source is config: data/capture (capture_sim) by default, or an imported recording.
-    deps: [stages/ingest.py, demogate/validate.py, demogate/rawstore.py, demogate/importers, schemas, "${source.path}"]
-    params: [ingest, source]
+    deps: [stages/ingest.py, demogate/executor.py, demogate/validate.py, demogate/rawstore.py, demogate/importers, schemas,
+           "${source.path}"]
+    params: [ingest, source, executor]
     outs: [data/raw_store]
     metrics: [{summaries/ingest.json: {cache: false}}]
   calibrate:
@@ -32,29 +33,29 @@ stages:
     metrics: [{summaries/align.json: {cache: false}}]
   gate_a:
     cmd: python -m stages.gate_a
-    deps: [stages/gate_a.py, demogate/gatekit.py, demogate/imported_qa.py, demogate/validator_selftest.py, demogate/faults.py, demogate/parity.py, demogate/golden, demogate/mapping_replay.py,
+    deps: [stages/gate_a.py, demogate/executor.py, demogate/gatekit.py, demogate/imported_qa.py, demogate/validator_selftest.py, demogate/faults.py, demogate/parity.py, demogate/golden, demogate/mapping_replay.py,
            demogate/raw_replay.py, demogate/sim, schemas, data/raw_store, data/calibration]
-    params: [robot, qa]
+    params: [robot, qa, executor]
     outs: [{reports/gates/gate_a.json: {cache: false}}]
     metrics: [{summaries/gate_a.json: {cache: false}}]
   gate_b:
     cmd: python -m stages.gate_b
-    deps: [stages/gate_b.py, demogate/gatekit.py, demogate/imported_qa.py, demogate/validator_selftest.py, demogate/faults.py, demogate/event_timeline.py, demogate/clocks.py, schemas,
+    deps: [stages/gate_b.py, demogate/executor.py, demogate/gatekit.py, demogate/imported_qa.py, demogate/validator_selftest.py, demogate/faults.py, demogate/event_timeline.py, demogate/clocks.py, schemas,
            data/raw_store]
-    params: [qa]
+    params: [qa, executor]
     outs: [{reports/gates/gate_b.json: {cache: false}}]
     metrics: [{summaries/gate_b.json: {cache: false}}]
   gate_c:
     cmd: python -m stages.gate_c
-    deps: [stages/gate_c.py, demogate/gatekit.py, demogate/imported_qa.py, demogate/sim, schemas, data/raw_store, data/calibration]
-    params: [robot, qa]
+    deps: [stages/gate_c.py, demogate/executor.py, demogate/gatekit.py, demogate/imported_qa.py, demogate/sim, schemas, data/raw_store, data/calibration]
+    params: [robot, qa, executor]
     outs: [{reports/gates/gate_c.json: {cache: false}}]
     metrics: [{summaries/gate_c.json: {cache: false}}]
   gate_d:
     cmd: python -m stages.gate_d
-    deps: [stages/gate_d.py, demogate/gatekit.py, demogate/imported_qa.py, demogate/validator_selftest.py, demogate/faults.py, demogate/raw_replay.py, demogate/interface_replay.py,
+    deps: [stages/gate_d.py, demogate/executor.py, demogate/gatekit.py, demogate/imported_qa.py, demogate/validator_selftest.py, demogate/faults.py, demogate/raw_replay.py, demogate/interface_replay.py,
            demogate/trajectory_qa.py, demogate/clocks.py, demogate/sim, schemas, data/aligned, data/raw_store]
-    params: [robot, qa]
+    params: [robot, qa, executor]
     outs: [{reports/gates/gate_d.json: {cache: false}}]
     metrics: [{summaries/gate_d.json: {cache: false}}]
   split:

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 from collections import defaultdict
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from demogate.io import write_json, write_model
@@ -27,6 +29,13 @@ class Findings:
         self.checks.append(CheckResult(name=name, passed=bool(passed), detail=detail, measured=measured,
                                        blocks_promotion=blocking))
 
+    def absorb(self, other: Findings) -> None:
+        """Append the flags and checks of ``other`` (one episode's task, run elsewhere by ``demogate.executor``)
+        after this collector's own: merged in episode order, the report does not depend on where tasks ran."""
+        for uuid, found in other._found.items():
+            self._found[uuid].extend(found)
+        self.checks.extend(other.checks)
+
     def verdicts(self) -> list[EpisodeVerdict]:
         out = []
         for uuid in self.uuids:
@@ -41,6 +50,27 @@ class Findings:
         passed = all(c.passed for c in self.checks if must_pass or c.blocks_promotion)
         return GateReport(gate=gate, title=title, checks=self.checks, episodes=self.verdicts(), passed=passed,
                           tables=tables or {}, not_applicable=list(not_applicable or []))
+
+
+@dataclass
+class EpisodeResult:
+    """What one episode's gate task (run by ``demogate.executor``) hands back: its findings, its rows of the
+    report's tables, and whether it was an imported recording."""
+
+    findings: Findings
+    imported: bool = False
+    rows: dict[str, list[dict]] = field(default_factory=dict)
+
+
+def merge_episode_results(findings: Findings, results: Sequence[EpisodeResult], tables: Sequence[str]
+                          ) -> dict[str, list[dict]]:
+    """Absorb each result's findings into ``findings`` and concatenate its rows into ``tables``, in task order."""
+    merged: dict[str, list[dict]] = {name: [] for name in tables}
+    for result in results:
+        findings.absorb(result.findings)
+        for name, rows in result.rows.items():
+            merged[name].extend(rows)
+    return merged
 
 
 def write_gate(report: GateReport, report_path: Path, summary_path: Path) -> None:

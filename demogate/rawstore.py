@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import tempfile
 from pathlib import Path
 
 from demogate.errors import InputError
@@ -58,10 +59,19 @@ def put_object(root: Path, source: Path, digest: str) -> Path:
             raise InputError(target, f"stored object does not match its content hash {digest}")
         return target
     target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = target.with_suffix(".tmp")
-    shutil.copyfile(source, tmp)
-    os.chmod(tmp, 0o444)
-    os.replace(tmp, target)
+    # A name of its own per writer: two tasks (demogate.executor) may store the same content at once, and a
+    # shared temporary name would let one copy over the other's half-written file. The rename is atomic, so a
+    # reader sees no object or a whole one, and the last of two identical writers replaces identical bytes.
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{digest}.", suffix=".tmp", dir=target.parent)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        shutil.copyfile(source, tmp)
+        os.chmod(tmp, 0o444)
+        os.replace(tmp, target)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     return target
 
 

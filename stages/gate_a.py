@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from demogate.gatekit import Findings, write_gate
+from demogate.executor import ExecutorConfig, map_tasks
+from demogate.gatekit import EpisodeResult, Findings, merge_episode_results, write_gate
 from demogate.imported_qa import GATE_A_NOT_APPLICABLE, contract_findings, is_imported, not_applicable
 from demogate.io import column_array, read_model, read_table
 from demogate.mapping_replay import ik_consistency, replay_mapping
@@ -63,6 +64,7 @@ OWNER_MATRIX = [
 class GateAParams(StrictModel):
     robot: RobotConfig
     qa: QAConfig
+    executor: ExecutorConfig
 
 
 def golden_checks(robot: RobotConfig, findings: Findings) -> None:
@@ -169,50 +171,70 @@ MAPPING_FIXTURES = [
 ]
 
 
-def gate_a(store_root: Path, registry_file: Path, robot: RobotConfig, qa: QAConfig):
+def gate_a_episode(store_root: Path, uuid: str, robot: RobotConfig, qa: QAConfig, linked: dict[str, str],
+                   epochs: set[str]) -> EpisodeResult:
+    """One episode, as an executor task: its dictionary, mapping replay, clocks and calibration link."""
+    store = RawStore(store_root)
+    record = store.record(uuid)
+    findings = Findings([uuid])
+    rows = {}
+    imported = is_imported(record)
+    if imported:
+        # A foreign recording: its own dictionary, as far as the source states it (demogate.imported_qa).
+        contract_findings(record, findings)
+    else:
+        fk = ForwardKinematics(robot.name)  # cheap after a process's first: build_cell caches the model
+        rows["mapping_replay"] = [mapping_checks(store, uuid, record, fk, mapper.Mapper(fk.cell), qa, findings)]
+        expected = contract_streams(record)
+        for spec in record.streams:
+            if spec.columns != expected[spec.name].columns or spec.clock_domain != expected[spec.name].clock_domain:
+                findings.flag(uuid, Verdict.REJECT, "units_or_frames_unclear",
+                              f"{spec.name} declares a dictionary that differs from the contract")
+    for clock in record.clock_domains:
+        if clock.offset_uncertainty_s is not None and clock.offset_uncertainty_s * 1e3 > qa.max_clock_uncertainty_ms:
+            findings.flag(uuid, Verdict.QUARANTINE, "clock_uncertainty",
+                          f"{clock.name}: {clock.offset_uncertainty_s * 1e3:.2f} ms")
+    if not linked or any(e not in epochs for e in linked.values()):
+        findings.flag(uuid, Verdict.REJECT, "no_calibration_epoch", "episode has no valid calibration-epoch link")
+    return EpisodeResult(findings, imported=imported, rows=rows)
+
+
+def action_dictionary(store: RawStore) -> list[dict]:
+    """The dictionary of the first episode that declares streams."""
+    for uuid in store.episode_uuids:
+        record = store.record(uuid)
+        dictionary = [{"stream": s.name, "column": c, "unit": col.unit, "frame": col.frame or "", "width": col.width,
+                       "clock": s.clock_domain} for s in record.streams for c, col in s.columns.items()]
+        if dictionary:
+            return dictionary
+    return []
+
+
+def gate_a(store_root: Path, registry_file: Path, robot: RobotConfig, qa: QAConfig,
+           executor: ExecutorConfig | None = None):
     store = RawStore(store_root)
     registry = read_model(registry_file, CalibrationRegistry)
     epochs = registry.epoch_ids()
     links = {link.episode_uuid: link.epochs for link in registry.links}
     findings = Findings(store.episode_uuids)
-    dictionary = []
-    first_record = None
+    results = map_tasks(gate_a_episode,
+                        [(Path(store_root), uuid, robot, qa, links.get(uuid, {}), epochs) for uuid in store.episode_uuids],
+                        executor or ExecutorConfig(kind="process", workers=1), stage="gate_a",
+                        labels=store.episode_uuids)
+    mapping_rows = merge_episode_results(findings, results, ("mapping_replay",))["mapping_replay"]
+    imported = any(r.imported for r in results)
+    native = [u for u, r in zip(store.episode_uuids, results) if not r.imported]
+    first_record = store.record(store.episode_uuids[0]) if store.episode_uuids else None
+    dictionary = action_dictionary(store)
     fk = ForwardKinematics(robot.name)
     replayer = mapper.Mapper(fk.cell)
-    mapping_rows = []
-    imported = False
-    for uuid in store.episode_uuids:
-        record = store.record(uuid)
-        first_record = first_record or record
-        if is_imported(record):
-            # A foreign recording: its own dictionary, as far as the source states it (demogate.imported_qa).
-            imported = True
-            contract_findings(record, findings)
-        else:
-            mapping_rows.append(mapping_checks(store, uuid, record, fk, replayer, qa, findings))
-            expected = contract_streams(record)
-            for spec in record.streams:
-                if spec.columns != expected[spec.name].columns or spec.clock_domain != expected[spec.name].clock_domain:
-                    findings.flag(uuid, Verdict.REJECT, "units_or_frames_unclear",
-                                  f"{spec.name} declares a dictionary that differs from the contract")
-        for clock in record.clock_domains:
-            if clock.offset_uncertainty_s is not None and clock.offset_uncertainty_s * 1e3 > qa.max_clock_uncertainty_ms:
-                findings.flag(uuid, Verdict.QUARANTINE, "clock_uncertainty",
-                              f"{clock.name}: {clock.offset_uncertainty_s * 1e3:.2f} ms")
-        linked = links.get(uuid, {})
-        if not linked or any(e not in epochs for e in linked.values()):
-            findings.flag(uuid, Verdict.REJECT, "no_calibration_epoch", "episode has no valid calibration-epoch link")
-        if not dictionary:
-            dictionary = [{"stream": s.name, "column": c, "unit": col.unit, "frame": col.frame or "", "width": col.width,
-                           "clock": s.clock_domain} for s in record.streams for c, col in s.columns.items()]
-    native = [u for u in store.episode_uuids if not is_imported(store.record(u))]
     clean = clean_episode(findings, native, MAPPING_FIXTURES)
     if clean is not None:
         def replay(view, uuid, found):
             mapping_checks(view, uuid, view.record(uuid), fk, replayer, qa, found)
 
-        results, clean_codes = run_selftest(store, clean, MAPPING_FIXTURES, replay)
-        record_selftest(findings, results, clean_codes, clean)
+        selftest, clean_codes = run_selftest(store, clean, MAPPING_FIXTURES, replay)
+        record_selftest(findings, selftest, clean_codes, clean)
     elif native:
         findings.check("validator_selftest", False, "no clean episode to build corrupted fixtures from", blocking=True)
     golden_checks(robot, findings)
@@ -230,7 +252,7 @@ def gate_a(store_root: Path, registry_file: Path, robot: RobotConfig, qa: QAConf
 def main() -> None:
     params = load_params(GateAParams)
     with atomic_outputs(REPORT, SUMMARY) as (report_path, summary):
-        report = gate_a(STORE, REGISTRY, params.robot, params.qa)
+        report = gate_a(STORE, REGISTRY, params.robot, params.qa, params.executor)
         write_gate(report, report_path, summary)
     if not report.passed:
         print(f"gate_a: promotion rejected: {[c.name for c in report.checks if not c.passed]}", file=sys.stderr)

@@ -26,7 +26,8 @@ import numpy as np
 
 from demogate.clocks import domain_to_host, episode_times
 from demogate.event_timeline import deadline_audit, device_events, owner_mismatches, record_events
-from demogate.gatekit import Findings, write_gate
+from demogate.executor import ExecutorConfig, map_tasks
+from demogate.gatekit import EpisodeResult, Findings, merge_episode_results, write_gate
 from demogate.imported_qa import GATE_B_NOT_APPLICABLE, is_imported, not_applicable, timing_findings
 from demogate.io import column_array, read_table
 from demogate.qa_params import QAConfig
@@ -43,6 +44,7 @@ SUMMARY = Path("summaries/gate_b.json")
 
 class GateBParams(StrictModel):
     qa: QAConfig
+    executor: ExecutorConfig
 
 
 def authority_problems(record: EpisodeRecord, n_sent: int) -> list[str]:
@@ -143,25 +145,35 @@ TIMING_FIXTURES = [
 ]
 
 
-def gate_b(store_root: Path, qa: QAConfig):
+def gate_b_episode(store_root: Path, uuid: str, qa: QAConfig) -> EpisodeResult:
+    """One episode, as an executor task: its findings, its streams row and its timeline; it writes nothing."""
+    store = RawStore(store_root)
+    record = store.record(uuid)
+    findings = Findings([uuid])
+    if is_imported(record):
+        paths = {s.name: store.path(uuid, s.file) for s in store.stored_streams(uuid, record)}
+        row = timing_findings(record, paths, qa.max_gap_ms, qa.max_camera_drop_fraction, findings)
+        return EpisodeResult(findings, imported=True, rows={"streams": [row]})
+    timeline: list[dict] = []
+    row = check_episode(store, uuid, qa, findings, timeline)
+    return EpisodeResult(findings, rows={"streams": [row], "timeline": timeline})
+
+
+def gate_b(store_root: Path, qa: QAConfig, executor: ExecutorConfig | None = None):
     store = RawStore(store_root)
     findings = Findings(store.episode_uuids)
-    timeline: list[dict] = []
-    rows, imported = [], False
-    for uuid in store.episode_uuids:
-        record = store.record(uuid)
-        if is_imported(record):
-            imported = True
-            paths = {s.name: store.path(uuid, s.file) for s in store.stored_streams(uuid, record)}
-            rows.append(timing_findings(record, paths, qa.max_gap_ms, qa.max_camera_drop_fraction, findings))
-        else:
-            rows.append(check_episode(store, uuid, qa, findings, timeline))
-    native = [u for u in store.episode_uuids if not is_imported(store.record(u))]
+    results = map_tasks(gate_b_episode, [(Path(store_root), uuid, qa) for uuid in store.episode_uuids],
+                        executor or ExecutorConfig(kind="process", workers=1), stage="gate_b",
+                        labels=store.episode_uuids)
+    tables = merge_episode_results(findings, results, ("streams", "timeline"))
+    rows, timeline = tables["streams"], tables["timeline"]
+    imported = any(r.imported for r in results)
+    native = [u for u, r in zip(store.episode_uuids, results) if not r.imported]
     clean = clean_episode(findings, native, TIMING_FIXTURES)
     if clean is not None:
-        results, clean_codes = run_selftest(store, clean, TIMING_FIXTURES,
-                                            lambda view, uuid, found: check_episode(view, uuid, qa, found, []))
-        record_selftest(findings, results, clean_codes, clean)
+        selftest, clean_codes = run_selftest(store, clean, TIMING_FIXTURES,
+                                             lambda view, uuid, found: check_episode(view, uuid, qa, found, []))
+        record_selftest(findings, selftest, clean_codes, clean)
     elif native:
         findings.check("validator_selftest", False, "no clean episode to build corrupted fixtures from", blocking=True)
     if not imported or timeline:
@@ -175,7 +187,7 @@ def gate_b(store_root: Path, qa: QAConfig):
 def main() -> None:
     params = load_params(GateBParams)
     with atomic_outputs(REPORT, SUMMARY) as (report, summary):
-        result = gate_b(STORE, params.qa)
+        result = gate_b(STORE, params.qa, params.executor)
         write_gate(result, report, summary)
     if not result.passed:
         print(f"gate_b: promotion rejected: {[c.name for c in result.checks if not c.passed and c.blocks_promotion]}",

@@ -32,7 +32,8 @@ import numpy as np
 
 from demogate import trajectory_qa
 from demogate.clocks import episode_times
-from demogate.gatekit import Findings, write_gate
+from demogate.executor import ExecutorConfig, map_tasks
+from demogate.gatekit import EpisodeResult, Findings, merge_episode_results, write_gate
 from demogate.imported_qa import GATE_D_NOT_APPLICABLE, is_imported, not_applicable, replay_findings
 from demogate.interface_replay import replay_interface
 from demogate.io import column_array, read_model, read_table
@@ -42,7 +43,7 @@ from demogate.rawstore import RawStore
 from demogate.sim.kinematics import ForwardKinematics
 from demogate.stage import atomic_outputs, load_params, run_stage
 from demogate.validator_selftest import Fixture, clean_episode, mid, record_selftest, run_selftest
-from schemas.aligned import AlignedIndex
+from schemas.aligned import AlignedEpisode, AlignedIndex
 from schemas.common import StrictModel, Verdict
 from schemas.config import RobotConfig
 
@@ -55,6 +56,7 @@ SUMMARY = Path("summaries/gate_d.json")
 class GateDParams(StrictModel):
     robot: RobotConfig
     qa: QAConfig
+    executor: ExecutorConfig
 
 
 def estimate_lag(sent: np.ndarray, measured: np.ndarray, dt: float, max_lag: int = 20) -> tuple[int, float]:
@@ -303,31 +305,48 @@ REPLAY_FIXTURES = [
 ]
 
 
-def gate_d(aligned_dir: Path, store_root: Path, robot: RobotConfig, qa: QAConfig):
+def gate_d_episode(aligned_file: Path, store_root: Path, episode: AlignedEpisode, robot: RobotConfig, qa: QAConfig
+                   ) -> EpisodeResult:
+    """One episode, as an executor task: aligned, native-rate, shadow and interface replay and align's clock
+    repairs; it writes nothing."""
+    store = RawStore(store_root)
+    uuid = episode.episode_uuid
+    record = store.record(uuid)
+    table = read_table(aligned_file)
+    findings = Findings([uuid])
+    if is_imported(record):
+        # Offline replay of what the source holds; shadow and interface replay have nothing to replay.
+        paths = {s.name: store.path(uuid, s.file) for s in store.stored_streams(uuid, record)}
+        result = EpisodeResult(findings, imported=True,
+                               rows={"replay": [replay_findings(record, paths, table, qa.teleport_mm, qa.max_gap_ms,
+                                                                findings)]})
+    else:
+        fk = ForwardKinematics(robot.name)  # cheap after a process's first: build_cell caches the model
+        result = EpisodeResult(findings, rows={"replay": [replay_episode(table, fk, qa, uuid, findings)],
+                                               "raw_replay": [replay_raw(store, uuid, fk, qa, findings)]})
+    clock_findings(episode, findings)
+    return result
+
+
+def gate_d(aligned_dir: Path, store_root: Path, robot: RobotConfig, qa: QAConfig,
+           executor: ExecutorConfig | None = None):
     index = read_model(aligned_dir / "index.json", AlignedIndex)
     store = RawStore(store_root)
-    findings = Findings([e.episode_uuid for e in index.episodes])
-    fk = ForwardKinematics(robot.name)
-    rows, raw_rows, imported = [], [], False
-    for e in index.episodes:
-        record = store.record(e.episode_uuid)
-        table = read_table(aligned_dir / "episodes" / e.file)
-        if is_imported(record):
-            # Offline replay of what the source holds; shadow and interface replay have nothing to replay.
-            imported = True
-            paths = {s.name: store.path(e.episode_uuid, s.file) for s in store.stored_streams(e.episode_uuid, record)}
-            rows.append(replay_findings(record, paths, table, qa.teleport_mm, qa.max_gap_ms, findings))
-            continue
-        rows.append(replay_episode(table, fk, qa, e.episode_uuid, findings))
-        raw_rows.append(replay_raw(store, e.episode_uuid, fk, qa, findings))
-    for episode in index.episodes:
-        clock_findings(episode, findings)
-    native = [e.episode_uuid for e in index.episodes if not is_imported(store.record(e.episode_uuid))]
+    uuids = [e.episode_uuid for e in index.episodes]
+    findings = Findings(uuids)
+    tasks = [(aligned_dir / "episodes" / e.file, Path(store_root), e, robot, qa) for e in index.episodes]
+    results = map_tasks(gate_d_episode, tasks, executor or ExecutorConfig(kind="process", workers=1), stage="gate_d",
+                        labels=uuids)
+    tables = merge_episode_results(findings, results, ("replay", "raw_replay"))
+    rows, raw_rows = tables["replay"], tables["raw_replay"]
+    imported = any(r.imported for r in results)
+    native = [u for u, r in zip(uuids, results) if not r.imported]
     clean = clean_episode(findings, native, REPLAY_FIXTURES)
     if clean is not None:
-        results, clean_codes = run_selftest(store, clean, REPLAY_FIXTURES,
-                                            lambda view, uuid, found: replay_raw(view, uuid, fk, qa, found))
-        record_selftest(findings, results, clean_codes, clean)
+        fk = ForwardKinematics(robot.name)
+        selftest, clean_codes = run_selftest(store, clean, REPLAY_FIXTURES,
+                                             lambda view, uuid, found: replay_raw(view, uuid, fk, qa, found))
+        record_selftest(findings, selftest, clean_codes, clean)
     elif native:
         findings.check("validator_selftest", False, "no clean episode to build corrupted fixtures from", blocking=True)
     if raw_rows or not imported:
@@ -342,7 +361,7 @@ def gate_d(aligned_dir: Path, store_root: Path, robot: RobotConfig, qa: QAConfig
 def main() -> None:
     params = load_params(GateDParams)
     with atomic_outputs(REPORT, SUMMARY) as (report, summary):
-        result = gate_d(ALIGNED, STORE, params.robot, params.qa)
+        result = gate_d(ALIGNED, STORE, params.robot, params.qa, params.executor)
         write_gate(result, report, summary)
     if not result.passed:
         print(f"gate_d: promotion rejected: {[c.name for c in result.checks if not c.passed and c.blocks_promotion]}",
