@@ -1,16 +1,22 @@
 """Gates A-D: each detector fires on its defect and stays quiet on the clean tiny run."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
+import pytest
 
 from demogate.clocks import episode_times
+from demogate.executor import ExecutorConfig
+from demogate.gatekit import write_gate
 from demogate.io import read_model, table_from_columns
 from demogate.raw_replay import load_stream
 from demogate.rawstore import RawStore
+from demogate.stage import load_params
 from schemas.common import Verdict
 from schemas.gates import GateReport
+from stages import gate_a, gate_b, gate_c, gate_d
 from stages.gate_d import mode_transitions
 from tests.helpers import run_stage
 
@@ -324,3 +330,44 @@ def test_gate_c_checks_the_bounded_block_envelope(project_copy):
     run_stage(project_copy, "gate_c")
     verdict = _report(project_copy, "c").verdict_of(victim)
     assert "outside_safety_envelope" in {r.code for r in verdict.reasons}
+
+
+def _rerun_gates(executor, out_dir: Path):
+    """Each gate's core on the tiny run's inputs, written as its stage writes it: (report, summary) bytes."""
+    a = load_params(gate_a.GateAParams)
+    assert a.executor.kind == "process" and a.executor.workers == 2  # the fixture ran the default pool
+    reports = {
+        "a": gate_a.gate_a(gate_a.STORE, gate_a.REGISTRY, a.robot, a.qa, executor),
+        "b": gate_b.gate_b(gate_b.STORE, a.qa, executor),
+        "c": gate_c.gate_c(gate_c.STORE, gate_c.REGISTRY, a.robot, a.qa, executor),
+        "d": gate_d.gate_d(gate_d.ALIGNED, gate_d.STORE, a.robot, a.qa, executor),
+    }
+    out = {}
+    for gate, report in reports.items():
+        report_file, summary_file = out_dir / f"gate_{gate}.json", out_dir / f"summary_{gate}.json"
+        write_gate(report, report_file, summary_file)
+        out[gate] = (report_file.read_bytes(), summary_file.read_bytes())
+    return out
+
+
+@pytest.mark.parametrize("kind,workers", [("process", 1), ("ray", 2)])
+def test_gate_reports_are_byte_identical_across_executors_and_worker_counts(tiny_project, tmp_path, monkeypatch,
+                                                                           kind, workers):
+    """Gates A-D ran their episodes on the default local pool (2 workers); inline and a Ray cluster agree."""
+    monkeypatch.chdir(tiny_project)  # the stages' own relative paths: the reports name files as main() does
+    executor = ExecutorConfig(kind=kind, workers=workers)
+    if kind == "ray":
+        import ray
+
+        # One cluster for the four gates (each map finds it running and leaves it): ~10 s per start saved.
+        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, configure_logging=False)
+        try:
+            reruns = _rerun_gates(executor, tmp_path)
+        finally:
+            ray.shutdown()
+    else:
+        reruns = _rerun_gates(executor, tmp_path)
+    for gate, (report, summary) in reruns.items():
+        assert report == (tiny_project / f"reports/gates/gate_{gate}.json").read_bytes(), gate
+        assert summary == (tiny_project / f"summaries/gate_{gate}.json").read_bytes(), gate
+        assert json.loads(report)["episodes"], gate  # every gate judged the run's episodes

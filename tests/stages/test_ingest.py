@@ -7,6 +7,7 @@ imported sources (seed-001 HDF5, foreign LeRobot v3) go through the same stage a
 
 import json
 import os
+import pickle
 import shutil
 import stat
 import sys
@@ -16,11 +17,15 @@ import numpy as np
 import pytest
 import yaml
 
+from demogate.errors import InputError
+from demogate.executor import ExecutorConfig
 from demogate.faults import truncate_file
 from demogate.io import column_array, read_table, sha256_file, write_table
+from demogate.stage import load_params
 from demogate.validate import inspect_episode, validate_episode
 from demogate.video import decode_video, encode_video
 from schemas.common import Verdict
+from stages.ingest import IngestParams, ingest_source
 from tests.fixtures.make_foreign_lerobot import write_foreign_lerobot
 from tests.fixtures.make_seed001_hdf5 import write_seed001_episode
 from tests.helpers import compose_params, copy_project, run, run_stage, snapshot
@@ -44,7 +49,7 @@ def _assert_store_intact(project: Path, before: dict, hashes_before: dict) -> No
     assert hashes == hashes_before and all(name == digest for name, digest in hashes.items())
 
 
-def _refused(project: Path, *needles: str) -> None:
+def _refused(project: Path, *needles: str):
     """Run ingest on bad input: exit 2, the message names every needle, the store is byte-identical."""
     before = snapshot([project / STORE, project / "summaries/ingest.json"])
     hashes = _object_hashes(project)
@@ -53,6 +58,7 @@ def _refused(project: Path, *needles: str) -> None:
     for needle in needles:
         assert needle in proc.stderr, (needle, proc.stderr[-2000:])
     _assert_store_intact(project, before, hashes)
+    return proc
 
 
 # ------------------------------------------------------------------------------------------------
@@ -89,6 +95,45 @@ def test_altered_store_object_is_an_error(project_copy):
     proc = run_stage(project_copy, "ingest", check=False)
     assert proc.returncode == 2 and "altered since ingest" in proc.stderr and digest in proc.stderr
     assert snapshot([project_copy / STORE]) == before  # the evidence stays where it is
+
+
+# ------------------------------------------------------------------------------------------------
+# The executor: the same store whoever runs the episodes; a task's bad input is the stage's error
+# ------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind,workers", [("process", 1), ("ray", 2)])
+def test_store_is_byte_identical_across_executors_and_worker_counts(tiny_project, tmp_path, monkeypatch, kind,
+                                                                    workers):
+    """The tiny run was ingested with the default local pool (2 workers); inline and a local Ray cluster agree."""
+    params = load_params(IngestParams, tiny_project / "params.yaml")
+    assert params.executor.kind == "process" and params.executor.workers == 2
+    monkeypatch.chdir(tiny_project)  # source.path is relative to the project, and the manifest names it
+    store = tmp_path / "raw_store"
+    ingest_source(params.source, store, params.ingest, ExecutorConfig(kind=kind, workers=workers))
+    reference = tiny_project / STORE
+    files = sorted(p.relative_to(reference) for p in reference.rglob("*") if p.is_file())
+    assert files and files == sorted(p.relative_to(store) for p in store.rglob("*") if p.is_file())
+    for rel in files:
+        assert (store / rel).read_bytes() == (reference / rel).read_bytes(), rel
+
+
+def test_input_error_keeps_its_file_and_field_across_processes():
+    error = pickle.loads(pickle.dumps(InputError("episodes/x/episode.json", "Field required", field="operator_id")))
+    assert type(error) is InputError and (error.file, error.field) == ("episodes/x/episode.json", "operator_id")
+    assert str(error) == "episodes/x/episode.json: operator_id: Field required"
+
+
+def test_bad_episode_in_a_ray_task_is_refused_naming_file_and_field(project_copy):
+    """The structural tests above run on the default 2-worker pool; here the defect is found on a Ray worker."""
+    params_file = project_copy / "params.yaml"
+    params = yaml.safe_load(params_file.read_text())
+    params["executor"] = {"kind": "ray", "workers": 2, "ray_address": None}
+    params_file.write_text(yaml.safe_dump(params))
+    episode = sorted((project_copy / "data/capture/episodes").iterdir())[1]
+    _edit_json(episode / "episode.json", lambda r: r.pop("operator_id"))
+    proc = _refused(project_copy, f"ingest: error: data/capture/episodes/{episode.name}/episode.json: operator_id: ")
+    assert "Traceback" not in proc.stderr and "ray::" not in proc.stderr  # the one line, not a worker's trace
 
 
 # ------------------------------------------------------------------------------------------------
