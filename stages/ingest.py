@@ -137,7 +137,10 @@ def ingest_source(source, store: Path, cfg: IngestConfig, executor: ExecutorConf
     """Ingest the configured source: native sessions directly, foreign ones through their importer."""
     if source.kind == "capture_sim":
         return ingest_session(Path(source.path), store, cfg, source_label=source.path, executor=executor)
-    with tempfile.TemporaryDirectory(prefix="demogate-import-") as work:
+    # The converted session sits beside the store being written, not in the system temp: the episode tasks
+    # read it, and a Ray cluster's nodes share the project's filesystem, not this machine's /tmp.
+    store.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix=".demogate-import-", dir=store.parent) as work:
         converted = import_source(source, Path(work))
         # The original files are raw records too: the converted episodes name them (and their hashes)
         # so every imported value can be traced to the bytes it came from.
