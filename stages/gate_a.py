@@ -217,9 +217,8 @@ def gate_a(store_root: Path, registry_file: Path, robot: RobotConfig, qa: QAConf
     epochs = registry.epoch_ids()
     links = {link.episode_uuid: link.epochs for link in registry.links}
     findings = Findings(store.episode_uuids)
-    results = map_tasks(gate_a_episode,
-                        [(Path(store_root), uuid, robot, qa, links.get(uuid, {}), epochs) for uuid in store.episode_uuids],
-                        executor or ExecutorConfig(kind="process", workers=1), stage="gate_a",
+    tasks = [(Path(store_root), uuid, robot, qa, links.get(uuid, {}), epochs) for uuid in store.episode_uuids]
+    results = map_tasks(gate_a_episode, tasks, executor or ExecutorConfig(kind="process", workers=1), stage="gate_a",
                         labels=store.episode_uuids)
     mapping_rows = merge_episode_results(findings, results, ("mapping_replay",))["mapping_replay"]
     imported = any(r.imported for r in results)
