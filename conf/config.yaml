@@ -17,8 +17,7 @@ defaults:
   - experiment: null
 
 # Per-episode work (capture_sim, ingest, align, gates A-D) runs through this executor: a local process pool,
-# or Ray
-# (`-S executor.kind=ray`, a local cluster; `-S executor.ray_address=ray://head:10001` for an existing one).
+# or Ray (`-S executor.kind=ray`, a local cluster; `-S executor.ray_address=ray://head:10001` for an existing one).
 # Outputs are byte-identical whichever runs them.
 executor:
   kind: process
