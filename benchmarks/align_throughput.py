@@ -252,22 +252,23 @@ def measure_memory(store, cfg, registry) -> dict:
     from stages.align import align_episode
 
     links = {link.episode_uuid: link.epochs for link in registry.links}
-    out = Path(tempfile.mkdtemp(prefix="align-bench-"))
-    peaks, sizes = [], []
-    align_episode(store, store.episode_uuids[0], cfg, links[store.episode_uuids[0]], out / "warm.parquet")
-    tracemalloc.start()
-    base, _ = tracemalloc.get_traced_memory()
-    run_peak = 0
-    for uuid in store.episode_uuids:
-        tracemalloc.reset_peak()
-        before, _ = tracemalloc.get_traced_memory()
-        align_episode(store, uuid, cfg, links[uuid], out / f"{uuid}.parquet")
-        _, peak = tracemalloc.get_traced_memory()
-        peaks.append(peak - before)
-        run_peak = max(run_peak, peak - base)
-        entry = store.entry(uuid)
-        sizes.append(sum(store.path(uuid, name).stat().st_size for name in entry.files))
-    tracemalloc.stop()
+    with tempfile.TemporaryDirectory(prefix="align-bench-") as scratch:
+        out = Path(scratch)
+        peaks, sizes = [], []
+        align_episode(store, store.episode_uuids[0], cfg, links[store.episode_uuids[0]], out / "warm.parquet")
+        tracemalloc.start()
+        base, _ = tracemalloc.get_traced_memory()
+        run_peak = 0
+        for uuid in store.episode_uuids:
+            tracemalloc.reset_peak()
+            before, _ = tracemalloc.get_traced_memory()
+            align_episode(store, uuid, cfg, links[uuid], out / f"{uuid}.parquet")
+            _, peak = tracemalloc.get_traced_memory()
+            peaks.append(peak - before)
+            run_peak = max(run_peak, peak - base)
+            entry = store.entry(uuid)
+            sizes.append(sum(store.path(uuid, name).stat().st_size for name in entry.files))
+        tracemalloc.stop()
     return {"peaks": peaks, "run_peak": run_peak, "raw_bytes": sizes,
             "maxrss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}
 

@@ -83,25 +83,25 @@ def atomic_outputs(*targets: str | Path) -> Iterator[list[Path]]:
         yield staging
     except BaseException:
         for tmp in staging:
-            _force_rmtree(tmp.parent)
+            force_rmtree(tmp.parent)
         for directory in reversed(created):  # leave no trace of a failed run, not even empty folders
             with contextlib.suppress(OSError):
                 directory.rmdir()
         raise
     for target, tmp in zip(targets, staging):
         if not tmp.exists():
-            _force_rmtree(tmp.parent)
+            force_rmtree(tmp.parent)
             raise RuntimeError(f"stage did not write its output {target}")
     for target, tmp in zip(targets, staging):
         if target.exists() or target.is_symlink():
             old = target.with_name(f".{target.name}.old")
-            _force_rmtree(old)
+            force_rmtree(old)
             os.replace(target, old)
             os.replace(tmp, target)
-            _force_rmtree(old)
+            force_rmtree(old)
         else:
             os.replace(tmp, target)
-        _force_rmtree(tmp.parent)
+        force_rmtree(tmp.parent)
 
 
 def remove_stale_staging(*targets: str | Path) -> list[Path]:
@@ -114,12 +114,12 @@ def remove_stale_staging(*targets: str | Path) -> list[Path]:
     for target in map(Path, targets):
         if target.parent.is_dir():
             for stale in sorted(target.parent.glob(f".{glob.escape(target.name)}.*")):
-                _force_rmtree(stale)
+                force_rmtree(stale)
                 removed.append(stale)
     return removed
 
 
-def _force_rmtree(path: Path) -> None:
+def force_rmtree(path: Path) -> None:
     """Remove a tree even where files are read-only (the immutable raw store)."""
     if not path.exists() and not path.is_symlink():
         return

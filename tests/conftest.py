@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import os
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -9,6 +10,7 @@ import pytest
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ["HF_HUB_OFFLINE"] = "1"
 
+from demogate.stage import force_rmtree  # noqa: E402
 from tests.helpers import STAGE_ORDER, compose_params, copy_project, run_stage  # noqa: E402
 
 
@@ -23,11 +25,16 @@ def tiny_project(tmp_path_factory) -> Path:
 
 
 @pytest.fixture
-def project_copy(tiny_project, tmp_path) -> Path:
-    """A private copy of the finished tiny run, for tests that corrupt inputs."""
+def project_copy(tiny_project, tmp_path) -> Iterator[Path]:
+    """A private copy of the finished tiny run, for tests that corrupt inputs.
+
+    Each copy is about 240 MB and some 80 tests take one, so the copy is removed when its test
+    ends (pass or fail); keeping them all would ask CI for about 20 GB of scratch disk.
+    """
     dest = tmp_path / "project"
     shutil.copytree(tiny_project, dest, symlinks=True)
     for p in dest.rglob("*"):
         if p.is_file():
             p.chmod(0o644 if not str(p).startswith(str(dest / "data" / "raw_store")) else 0o444)
-    return dest
+    yield dest
+    force_rmtree(dest)

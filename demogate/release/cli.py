@@ -21,7 +21,7 @@ from pathlib import Path
 from demogate.errors import InputError
 from demogate.release.approvals import approval_status, record_approval
 from demogate.release.store import CANDIDATES_DIR, DEFAULT_STORE, ReleaseStore, load_candidate, require_gate_e
-from demogate.stage import PARAMS_FILE, _force_rmtree, progress, read_params
+from demogate.stage import PARAMS_FILE, force_rmtree, progress, read_params
 from schemas.release_store import ROLES, TRANSFORMS
 
 EXIT_OK, EXIT_REFUSED = 0, 2
@@ -120,9 +120,9 @@ def _publish(store: ReleaseStore, args, argv: list[str]) -> int:
     require_gate_e(candidate)
     target = store.publish(candidate, status.current_records(), command_line(argv),
                            progress=lambda i, n, what: progress("publish", i, n, what))
-    _force_rmtree(store.pending_dir(candidate.version))
+    force_rmtree(store.pending_dir(candidate.version))
     if candidate.root.resolve().parent == (store.root / CANDIDATES_DIR).resolve():
-        _force_rmtree(candidate.root)  # a derived candidate is consumed by its publication
+        force_rmtree(candidate.root)  # a derived candidate is consumed by its publication
     print(f"published {candidate.version} at {target}")
     return EXIT_OK
 

@@ -30,7 +30,7 @@ from pathlib import Path
 
 from demogate.errors import InputError
 from demogate.io import read_model, sha256_file
-from demogate.stage import _force_rmtree
+from demogate.stage import force_rmtree
 from schemas.gates import GateReport
 from schemas.release import ReleaseLineage, ReleaseManifest
 from schemas.release_store import (
@@ -283,7 +283,7 @@ class ReleaseStore:
         """Temporary siblings left by a killed publish; call under the lock."""
         stale = sorted(self.root.glob(f"{STAGING_PREFIX}*")) if self.root.is_dir() else []
         for path in stale:
-            _force_rmtree(path)
+            force_rmtree(path)
         return stale
 
     def write_index(self) -> None:
