@@ -7,8 +7,12 @@ resamples every stream of an episode in one compiled call, one pass per stream o
 and all its columns (``demogate.timeline_kernels``, through ``stages.align.resample_episode``:
 the function align_episode itself calls). Both run here on the same
 prepared streams (probe offsets, clock-jump and cross-correlation corrections already applied;
-columns read from the tables before either is timed), their outputs are compared value by value,
-and the ratio of their frame rates is printed.
+columns read from the tables and corrected stamps computed before either is timed, as the
+reference's lists are), their outputs are compared value by value, and the ratio of their frame
+rates is printed. Align's timed part ends with every value in memory, one (Q, k) block per
+stream, as the reference's ends with an array per quantity. A second ratio, printed beside it,
+also times cutting every field into its named column (a view of the block) as align_episode
+hands them to its writer: a per-field cost that does not grow with the episode's length.
 
 The kernels are compiled (or loaded from numba's cache) by one align pass over the first episode
 before anything is timed (in ``measure_throughput``), and the time that took is printed: it is
@@ -132,6 +136,8 @@ def episode_streams(store, uuid, cfg):
         quantities = [(f, "hold" if method == "hold" else ("slerp" if f.endswith("quat") else "linear"),
                        s.float_values[:, s.float_slices[f]], 0.0) for f, _ in s.float_fields]
         jobs.append(Job(s, method, quantities))
+    for j in jobs:  # prepared outside the timing, like the reference's lists: align_episode does this once
+        j.stream.t_corrected, j.stream.kernel_values
     return streams[cfg.master].t_corrected, jobs
 
 
@@ -157,15 +163,27 @@ def lengthen(t_master: np.ndarray, jobs: list[Job], minutes: float) -> tuple[np.
             long.__dict__["frame_index"] = np.tile(s.frame_index, copies)
         else:
             long.__dict__["float_values"] = np.tile(s.float_values, (copies, 1))
+        long.t_corrected  # prepared before the timing, like the short episodes' stamps
         long_jobs.append(Job(long, j.method, [(f, m, np.tile(v, (copies, 1)), tol) for f, m, v, tol in j.quantities]))
     return repeat_times(t_master), long_jobs, copies
 
 
-def align_side(jobs: list[Job], t_master: np.ndarray) -> list[tuple[dict, object]]:
-    """What align_episode runs: every stream of the episode resampled in one call, every column of each."""
+def align_side(jobs: list[Job], t_master: np.ndarray):
+    """What align_episode runs: every stream of the episode resampled in one call, every column of each
+    (in a block per stream, with the columns computed apart: camera frames, slerped rotations)."""
     from stages.align import resample_episode
 
     return resample_episode([j.stream for j in jobs], t_master)
+
+
+def named_side(jobs: list[Job], t_master: np.ndarray):
+    """``align_side`` plus what align_episode then hands its writer: every field cut into its named
+    column (a view of its stream's block) and each stream's ages."""
+    from stages.align import stream_columns
+
+    resampled, computed = align_side(jobs, t_master)
+    return [(stream_columns(j.stream, resampled.block(k), computed[k]), resampled.times[k, 1])
+            for k, j in enumerate(jobs)]
 
 
 def reference_side(jobs: list[Job], frame_times: list[float], times: list[list[float]]):
@@ -176,8 +194,12 @@ def reference_side(jobs: list[Job], frame_times: list[float], times: list[list[f
 
 def compare(uuid: str, jobs: list[Job], ref, vec) -> float:
     """Largest |reference - align| over every value and age; raises where they disagree on presence."""
+    from stages.align import stream_columns
+
     worst = 0.0
-    for j, ref_job, (values, lookup) in zip(jobs, ref, vec):
+    resampled, computed = vec
+    for k, (j, ref_job) in enumerate(zip(jobs, ref)):
+        values, lookup = stream_columns(j.stream, resampled.block(k), computed[k]), resampled.stream(k)
         va = lookup.age
         for (field, *_), (rv, ra) in zip(j.quantities, ref_job):
             vv = values[field].reshape(len(va), -1).astype(np.float64)
@@ -206,7 +228,7 @@ def best_of(repeats: int, fn) -> tuple[float, object]:
 def measure_throughput(store, cfg, repeats: int, minutes: float | None) -> dict:
     """Both sides on every episode, best of ``repeats`` each (the host is shared: the minimum is the
     least disturbed run of each). ``minutes``: the lengthened episodes instead of the recorded ones."""
-    frames, ref_s, vec_s, worst, lookups, copies = 0, 0.0, 0.0, 0.0, 0, 1
+    frames, ref_s, vec_s, named_s, worst, lookups, copies = 0, 0.0, 0.0, 0.0, 0.0, 0, 1
     # Outside the timed region: align's kernels compile (or load from numba's cache) on their first call.
     t_master, jobs = episode_streams(store, store.episode_uuids[0], cfg)
     started = time.perf_counter()
@@ -224,11 +246,12 @@ def measure_throughput(store, cfg, repeats: int, minutes: float | None) -> dict:
         ref_s += seconds
         seconds, vec = best_of(repeats, lambda: align_side(jobs, t_master))
         vec_s += seconds
+        named_s += best_of(repeats, lambda: named_side(jobs, t_master))[0]
         worst = max(worst, compare(uuid, jobs, ref, vec))
     duration = frames / (1.0 / float(np.median(np.diff(t_master)))) / len(store.episode_uuids)
     return {"episodes": len(store.episode_uuids), "frames": frames, "lookups": lookups, "copies": copies,
             "episode_s": duration, "reference_s": ref_s, "align_s": vec_s, "ratio": ref_s / vec_s,
-            "max_abs_diff": worst, "warm_s": warm_s}
+            "named_s": named_s, "named_ratio": ref_s / named_s, "max_abs_diff": worst, "warm_s": warm_s}
 
 
 def measure_long_memory(store, cfg, minutes: float) -> tuple[float, int]:
@@ -319,7 +342,8 @@ def main() -> None:
         print(f"align throughput, {what} ({r['episodes']} episodes of ~{r['episode_s']:.0f} s, {r['frames']} "
               f"master frames, {r['lookups']} quantity-frame lookups): reference loop "
               f"{r['frames'] / r['reference_s']:.0f} frames/s, align {r['frames'] / r['align_s']:.0f} frames/s "
-              f"-> ratio {r['ratio']:.0f}x")
+              f"-> ratio {r['ratio']:.0f}x; with every field cut into its named column as align_episode hands "
+              f"them to its writer, {r['named_ratio']:.0f}x")
         print(f"  agreement: max |reference - align| = {r['max_abs_diff']:.3g} over every value and age; "
               f"align's first call (kernels compiled or loaded from cache, {r['warm_s']:.2f} s) ran before "
               "the timed region")

@@ -191,7 +191,9 @@ def align_vs_reference(opts: Options) -> Row:
                _py("-m", "benchmarks.align_throughput", "--project", str(opts.project), "--repeats", str(repeats),
                    "--minutes", str(minutes)),
                reason=f"max |reference - align| {max(recorded['max_abs_diff'], long['max_abs_diff']):.2g}; met "
-                      "only where both lengths reach the target",
+                      "only where both lengths reach the target; with every field cut into its named column "
+                      f"(views, as align_episode hands them to its writer) {recorded['named_ratio']:.0f}x and "
+                      f"{long['named_ratio']:.0f}x",
                data={"recorded": recorded, "lengthened": long})
 
 

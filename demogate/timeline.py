@@ -54,8 +54,50 @@ class Source(NamedTuple):
     tolerance_s: float = 0.0          # frame_hold: how long after t a frame may have been exposed
 
 
-_METHOD_CODES = {"hold": kernels.HOLD, "linear": kernels.LINEAR, "frame_hold": kernels.FRAME}
-_NO_COLUMNS = np.empty((0, 0))
+METHOD_CODES = {"hold": kernels.HOLD, "linear": kernels.LINEAR, "frame_hold": kernels.FRAME}
+NO_COLUMNS = np.empty((0, 0))  # a frame stream's float columns: none (the row shown is its index)
+
+
+@dataclass(slots=True)
+class ResampledStreams:
+    """Every stream of an episode at the same Q query times, as the one compiled call returns them:
+    per-stream planes of (S, ., Q) arrays and one flat block of values (see
+    ``kernels.resample_streams``). ``block`` and ``stream`` cut one stream's out as views."""
+
+    rows: np.ndarray            # (S, 4, Q) left, right, index, neighbour
+    times: np.ndarray           # (S, 2, Q) w, age
+    flags: np.ndarray           # (S, 2, Q) pad, interpolated
+    values: np.ndarray          # flat: stream s's (Q, k_s) block after stream s - 1's
+    widths: tuple[int, ...]     # k_s
+    bracketed: tuple[bool, ...]  # interpolated between two samples (LINEAR over two or more): its
+    #                              bracket planes (left, right, neighbour, w, interpolated) are written
+
+    def block(self, s: int) -> np.ndarray:
+        """Stream ``s``'s values, (Q, k_s), NaN where pad: a view."""
+        n_query = self.rows.shape[2]
+        start = sum(self.widths[:s]) * n_query
+        return self.values[start:start + n_query * self.widths[s]].reshape(n_query, self.widths[s])
+
+    def stream(self, s: int) -> Resampled:
+        """Stream ``s`` on its own (views); a held stream interpolated nothing and has no bracket."""
+        index = self.rows[s, 2]
+        if self.bracketed[s]:
+            return Resampled(self.block(s), self.times[s, 1], self.flags[s, 0], self.flags[s, 1], index,
+                             self.rows[s, 3], self.rows[s, 0], self.rows[s, 1], self.times[s, 0])
+        none_interpolated = np.zeros(len(index), bool)
+        none_interpolated.flags.writeable = False
+        return Resampled(self.block(s), self.times[s, 1], self.flags[s, 0], none_interpolated, index, index)
+
+
+def resample_blocks(stamps: tuple[np.ndarray, ...], blocks: tuple[np.ndarray, ...], methods: tuple[int, ...],
+                    tolerances: tuple[float, ...], t_query: np.ndarray) -> ResampledStreams:
+    """``resample_streams`` on arguments already in the kernel's form, for a caller that keeps its
+    streams so (align's prepared streams): C-contiguous float64 stamps (N_s,) and blocks (N_s, k_s)
+    (``NO_COLUMNS`` for frames), method codes (``METHOD_CODES``) and float tolerances, as tuples.
+    Converting and checking each array costs about what resampling a short stream does."""
+    rows, times, flags, out = kernels.resample_streams(stamps, blocks, methods, tolerances, t_query)
+    return ResampledStreams(rows, times, flags, out, tuple(b.shape[1] for b in blocks),
+                            tuple(m == kernels.LINEAR and len(t) >= 2 for m, t in zip(methods, stamps)))
 
 
 def resample_streams(sources: Sequence[Source], t_query: np.ndarray) -> list[Resampled]:
@@ -74,25 +116,11 @@ def resample_streams(sources: Sequence[Source], t_query: np.ndarray) -> list[Res
     One call for an episode's streams, not one per stream: the conversions of arguments and
     results, not the arithmetic, are what a short episode's streams cost.
     """
-    stamps = tuple(_stamps(s.t) for s in sources)
-    blocks = tuple(_NO_COLUMNS if s.values is None else _as_2d(s.values) for s in sources)
-    methods = np.array([_METHOD_CODES[s.method] for s in sources], np.intp)
-    tolerances = np.array([s.tolerance_s for s in sources], np.float64)
-    rows, times, flags, out = kernels.resample_streams(stamps, blocks, methods, tolerances, _stamps(t_query))
-    none_interpolated = np.zeros(len(t_query), bool)
-    none_interpolated.flags.writeable = False  # shared by every held stream's result
-    results, start, n_query = [], 0, len(t_query)
-    for k, source in enumerate(sources):
-        index = rows[k, 2]
-        width = blocks[k].shape[1]  # a frame has none: the row it shows is its index
-        end = start + n_query * width
-        values, start = out[start:end].reshape(n_query, width), end
-        if source.method == "linear" and len(source.t) >= 2:
-            results.append(Resampled(values, times[k, 1], flags[k, 0], flags[k, 1], index, rows[k, 3],
-                                     rows[k, 0], rows[k, 1], times[k, 0]))
-        else:
-            results.append(Resampled(values, times[k, 1], flags[k, 0], none_interpolated, index, index))
-    return results
+    resampled = resample_blocks(tuple(_stamps(s.t) for s in sources),
+                                tuple(NO_COLUMNS if s.values is None else _as_2d(s.values) for s in sources),
+                                tuple(METHOD_CODES[s.method] for s in sources),
+                                tuple(float(s.tolerance_s) for s in sources), _stamps(t_query))
+    return [resampled.stream(k) for k in range(len(sources))]
 
 
 def resample_hold(t_src: np.ndarray, values: np.ndarray, t_query: np.ndarray) -> Resampled:

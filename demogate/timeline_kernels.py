@@ -37,6 +37,9 @@ def _jit(**options):
 
 
 _compiled = _jit(nogil=True)
+# Per-query helpers are inlined into the stream loops; each stream loop is a function of its own
+# (a call per stream, not per query): inlined into one kernel with both loops, the two loops ran
+# about a fifth slower.
 _inlined = _jit(inline="always")
 
 
@@ -166,7 +169,7 @@ def _interpolate_one(values, out, at, lo, r, w, on_right, outside):
             out[at + c] = (values[r, c] - v_left) * w + v_left
 
 
-@_inlined
+@_compiled
 def _linear_stream(t_src, values, t_query, s, rows, times, flags, out, start):
     """A stream of two samples or more, interpolated: every field of the blocks."""
     found, advance = 0, 0
@@ -180,7 +183,7 @@ def _linear_stream(t_src, values, t_query, s, rows, times, flags, out, start):
         _interpolate_one(values, out, start + i * values.shape[1], left, right, w, exact_right, pad)
 
 
-@_inlined
+@_compiled
 def _held_stream(t_src, values, method, tolerance_s, t_query, s, rows, times, flags, out, start):
     """A stream whose value at t is one sample's (hold, frame, or linear with fewer than two
     samples): its row, age and pad (its other fields of the blocks are not written: its rows are
@@ -219,7 +222,8 @@ def resample_streams(stamps, values, methods, tolerances, t_query):
 
     ``stamps``: a tuple of the streams' sorted stamps; ``values``: a tuple of their float columns,
     (N_s, k_s) each ((0, 0) where there are none, as for frames); ``methods``: HOLD, LINEAR or FRAME
-    per stream; ``tolerances``: seconds, used by FRAME. Returns
+    per stream; ``tolerances``: seconds, used by FRAME (both tuples: cheaper to pass than arrays).
+    Returns
 
     - rows (S, 4, Q): left, right, index, neighbour. Index is the row the value rests on (-1 where
       pad); a LINEAR bracket's left and right stay inside the stream, and neighbour is the other

@@ -38,7 +38,8 @@ from demogate.io import column_array, read_model, read_table, write_json, write_
 from demogate.rawstore import RawStore
 from demogate.stage import atomic_outputs, load_params, run_stage
 from demogate.stream_health import stream_health
-from demogate.timeline import Resampled, Source, repeated_mask, resample_streams, sample_masks, slerp_on
+from demogate.timeline import (METHOD_CODES, NO_COLUMNS, Resampled, ResampledStreams, repeated_mask, resample_blocks,
+                               sample_masks, slerp_on)
 from demogate.video import VideoError, decode_video
 from schemas.aligned import (
     MASK_KINDS,
@@ -263,11 +264,31 @@ class PreparedStream:
     def period_s(self) -> float:
         return 1.0 / self.spec.nominal_rate_hz
 
-    @property
+    def __setattr__(self, name: str, value) -> None:
+        super().__setattr__(name, value)
+        if name in ("t", "correction_s"):  # the corrected stamps computed from the old ones are stale
+            self.__dict__.pop("t_corrected", None)
+
+    @functools.cached_property
     def t_corrected(self) -> np.ndarray:
+        """The stamps with the clock correction applied, computed once per ``t`` and ``correction_s``."""
         if self.correction_s == 0.0 and math.copysign(1.0, self.correction_s) > 0:
-            return self.t  # t - 0.0 is t bit for bit: no copy of the stamps per lookup
+            return self.t  # t - 0.0 is t bit for bit: no copy of the stamps
         return self.t - self.correction_s
+
+    @property
+    def method_code(self) -> int:
+        return METHOD_CODES[self.method]
+
+    @property
+    def tolerance_s(self) -> float:
+        """How long after a master frame a camera's frame may have been exposed and still be shown."""
+        return 0.5 * self.period_s if self.method == "frame_hold" else 0.0
+
+    @property
+    def kernel_values(self) -> np.ndarray:
+        """The float columns the kernel resamples: none for a camera (the row shown is its index)."""
+        return NO_COLUMNS if self.method == "frame_hold" else self.float_values
 
     @functools.cached_property
     def float_fields(self) -> list[tuple[str, int]]:
@@ -509,27 +530,36 @@ class MasterFrames:
     clock_source: str
 
 
-def resample_episode(streams: list[PreparedStream], t: np.ndarray) -> list[tuple[dict[str, np.ndarray], Resampled]]:
+def resample_episode(streams: list[PreparedStream], t: np.ndarray) -> tuple[ResampledStreams, list[dict[str, np.ndarray]]]:
     """Every stream of an episode (the master's excepted) at its master frames ``t``, in one compiled call.
 
     Observations are interpolated (quaternions slerped), commands held as they are, quaternions
     included; a camera gives the video frame shown: the latest exposed no later than half a period
-    after t (-1 outside the stream). Per stream: its columns, each (Q, width) (``frame_index`` for
-    a camera), and the lookup (ages, pad, rows used).
+    after t (-1 outside the stream). Returns the call's result (each stream's values in a (Q, k)
+    block of its own, ages, pad and rows used) and, per stream, the columns that are not a cut of
+    its block: a camera's ``frame_index``, an interpolated stream's slerped rotations.
+    ``stream_columns`` names the rest.
     """
-    sources = [Source("frame_hold", s.t_corrected, None, 0.5 * s.period_s) if s.method == "frame_hold"
-               else Source(s.method, s.t_corrected, s.float_values) for s in streams]
-    out = []
-    for s, result in zip(streams, resample_streams(sources, t)):
+    resampled = resample_blocks(tuple([s.t_corrected for s in streams]), tuple([s.kernel_values for s in streams]),
+                                tuple([s.method_code for s in streams]), tuple([s.tolerance_s for s in streams]), t)
+    computed: list[dict[str, np.ndarray]] = []
+    for k, s in enumerate(streams):
         if s.method == "frame_hold":
-            out.append(({"frame_index": s.frame_index_or_pad.take(result.index)}, result))
-            continue
-        columns = {f: result.values[:, cols] for f, cols in s.float_slices.items()}  # views into one block
-        if s.method == "linear":
-            for f in s.rotation_fields:  # interpolated in the block as plain numbers: slerped instead
-                columns[f] = slerp_on(result, s.float_values[:, s.float_slices[f]])
-        out.append((columns, result))
-    return out
+            computed.append({"frame_index": s.frame_index_or_pad.take(resampled.rows[k, 2])})
+        elif s.method == "linear" and s.rotation_fields:  # interpolated in the block as plain numbers
+            result = resampled.stream(k)
+            computed.append({f: slerp_on(result, s.float_values[:, s.float_slices[f]]) for f in s.rotation_fields})
+        else:
+            computed.append({})
+    return resampled, computed
+
+
+def stream_columns(s: PreparedStream, block: np.ndarray, computed: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """One stream's resampled columns by field, each (Q, width): views of its block (``resample_episode``)
+    except where computed apart, in the stream's field order."""
+    if s.method == "frame_hold":
+        return computed
+    return {f: computed[f] if f in computed else block[:, cols] for f, cols in s.float_slices.items()}
 
 
 def resample_stream(s: PreparedStream, master: MasterFrames, cfg: AlignConfig, columns: dict,
@@ -683,12 +713,15 @@ def align_episode(store: RawStore, uuid: str, cfg: AlignConfig, epochs: dict[str
                      "transport": _term(np.zeros(len(t)), "none", "stamped at exposure (t_event)")},
         health=_health(m))]
     present = [streams[spec.name] for spec in record.streams if spec.name != cfg.master and spec.name in streams]
-    resampled = dict(zip((p.spec.name for p in present), resample_episode(present, t)))
+    resampled, computed = resample_episode(present, t)
+    slot = {p.spec.name: k for k, p in enumerate(present)}
     for spec in record.streams:
         if spec.name == cfg.master:
             continue
-        if spec.name in resampled:
-            alignments.append(resample_stream(streams[spec.name], master, cfg, columns, resampled[spec.name]))
+        if spec.name in slot:
+            k, s = slot[spec.name], streams[spec.name]
+            values = stream_columns(s, resampled.block(k), computed[k])
+            alignments.append(resample_stream(s, master, cfg, columns, (values, resampled.stream(k))))
         else:
             missing_stream_columns(spec, len(t), columns)
     write_table(out_file, columns)

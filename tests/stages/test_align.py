@@ -23,7 +23,8 @@ from demogate.io import column_array, read_model, read_table
 from demogate.rawstore import RawStore
 from demogate.stage import load_params
 from schemas.aligned import MASK_KINDS, AlignedIndex
-from stages.align import AlignParams, prepare_stream, synchronise_clocks
+from demogate.timeline import resample_frame_hold, resample_hold, resample_linear, slerp_on
+from stages.align import AlignParams, prepare_stream, resample_episode, stream_columns, synchronise_clocks
 from tests.helpers import compose_params, copy_project, run_stage
 
 SCENE_DELAY_S = 0.333   # seed 002: the encoder stamps frames a third of a second after the shutter
@@ -158,6 +159,44 @@ def synchronised(project: Path, uuid: str, stream: str | None = None, delay_s: f
         streams[stream].t = streams[stream].t + delay_s
     synchronise_clocks(streams, record, store, uuid, cfg.clock_sync)
     return streams
+
+
+def test_an_episode_resampled_in_one_call_equals_each_stream_resampled_alone(tiny_project):
+    """align's one call per episode, cut into named columns, gives what the library's single-stream
+    calls give on the corrected stamps; a correction or new stamps set later are the ones used."""
+    run = Run(tiny_project)
+    uuid = run.index.episodes[0].episode_uuid
+    streams = synchronised(tiny_project, uuid, "gripper_state", 0.12)
+    master = streams.pop(load_params(AlignParams, tiny_project / "params.yaml").align.master)
+    t = master.t_corrected[5:-5]
+    for name, change in (("joint_state", "correction_s"), ("force", "t")):
+        moved = streams[name]
+        before = moved.t_corrected.copy()  # read (and kept) before the change
+        if change == "t":
+            moved.t = moved.t + 0.003
+        else:
+            moved.correction_s = moved.correction_s + 0.004
+        np.testing.assert_array_equal(moved.t_corrected, moved.t - moved.correction_s)
+        assert not np.array_equal(moved.t_corrected, before), name
+    present = list(streams.values())
+    resampled, computed = resample_episode(present, t)
+    for k, s in enumerate(present):
+        columns = stream_columns(s, resampled.block(k), computed[k])
+        stamps = s.t - s.correction_s
+        if s.method == "frame_hold":
+            alone = resample_frame_hold(stamps, t, 0.5 * s.period_s)
+            np.testing.assert_array_equal(columns["frame_index"],
+                                          np.where(alone.pad, -1, s.frame_index[np.maximum(alone.index, 0)]))
+        else:
+            values = s.float_values
+            alone = (resample_linear if s.method == "linear" else resample_hold)(stamps, values, t)
+            assert list(columns) == [f for f, _ in s.float_fields], s.spec.name
+            for f, cols in s.float_slices.items():
+                want = (slerp_on(alone, values[:, cols]) if s.method == "linear" and f in s.rotation_fields
+                        else alone.values[:, cols])
+                np.testing.assert_array_equal(columns[f], want, err_msg=f"{s.spec.name}.{f}")
+        np.testing.assert_array_equal(resampled.stream(k).age, alone.age, err_msg=s.spec.name)
+        np.testing.assert_array_equal(resampled.stream(k).index, alone.index, err_msg=s.spec.name)
 
 
 # (stream, delay, how many of the tiny run's episodes must apply it). Below that count the evidence may
