@@ -178,12 +178,11 @@ def align_side(jobs: list[Job], t_master: np.ndarray):
 
 def named_side(jobs: list[Job], t_master: np.ndarray):
     """``align_side`` plus what align_episode then hands its writer: every field cut into its named
-    column (a view of its stream's block) and each stream's ages."""
+    column (a view of its stream's block), beside the streams' ages ((S, Q), a row per stream)."""
     from stages.align import stream_columns
 
     resampled, computed = align_side(jobs, t_master)
-    return [(stream_columns(j.stream, resampled.block(k), computed[k]), resampled.times[k, 1])
-            for k, j in enumerate(jobs)]
+    return [stream_columns(j.stream, resampled.block(k), computed[k]) for k, j in enumerate(jobs)], resampled.times[:, 1]
 
 
 def reference_side(jobs: list[Job], frame_times: list[float], times: list[list[float]]):

@@ -186,14 +186,14 @@ def align_vs_reference(opts: Options) -> Row:
     long = measure_throughput(store, cfg, repeats, minutes)
     return Row("align", f"align vs per-frame reference ({recorded['episodes']} episodes as recorded, "
                f"~{recorded['episode_s']:.0f} s each; and lengthened to ~{long['episode_s'] / 60:.1f} min)",
-               f"{recorded['ratio']:.0f}x as recorded; {long['ratio']:.0f}x lengthened", ">= 100x",
-               recorded["ratio"] >= 100 and long["ratio"] >= 100,
+               f"{recorded['ratio']:.0f}x as recorded ({recorded['named_ratio']:.0f}x with named columns); "
+               f"{long['ratio']:.0f}x lengthened ({long['named_ratio']:.0f}x)", ">= 100x",
+               min(recorded["ratio"], long["ratio"], recorded["named_ratio"], long["named_ratio"]) >= 100,
                _py("-m", "benchmarks.align_throughput", "--project", str(opts.project), "--repeats", str(repeats),
                    "--minutes", str(minutes)),
                reason=f"max |reference - align| {max(recorded['max_abs_diff'], long['max_abs_diff']):.2g}; met "
-                      "only where both lengths reach the target; with every field cut into its named column "
-                      f"(views, as align_episode hands them to its writer) {recorded['named_ratio']:.0f}x and "
-                      f"{long['named_ratio']:.0f}x",
+                      "only where both lengths reach the target, with and without cutting every field into its "
+                      "named column (views, as align_episode hands them to its writer)",
                data={"recorded": recorded, "lengthened": long})
 
 

@@ -69,14 +69,15 @@ class ResampledStreams:
     flags: np.ndarray           # (S, 2, Q) pad, interpolated
     values: np.ndarray          # flat: stream s's (Q, k_s) block after stream s - 1's
     widths: tuple[int, ...]     # k_s
+    starts: tuple[int, ...]     # k_0 + ... + k_(s-1): where stream s's columns start, counted per query
     bracketed: tuple[bool, ...]  # interpolated between two samples (LINEAR over two or more): its
     #                              bracket planes (left, right, neighbour, w, interpolated) are written
 
     def block(self, s: int) -> np.ndarray:
         """Stream ``s``'s values, (Q, k_s), NaN where pad: a view."""
-        n_query = self.rows.shape[2]
-        start = sum(self.widths[:s]) * n_query
-        return self.values[start:start + n_query * self.widths[s]].reshape(n_query, self.widths[s])
+        n_query, width = self.rows.shape[2], self.widths[s]
+        start = self.starts[s] * n_query
+        return self.values[start:start + n_query * width].reshape(n_query, width)
 
     def stream(self, s: int) -> Resampled:
         """Stream ``s`` on its own (views); a held stream interpolated nothing and has no bracket."""
@@ -96,7 +97,12 @@ def resample_blocks(stamps: tuple[np.ndarray, ...], blocks: tuple[np.ndarray, ..
     (``NO_COLUMNS`` for frames), method codes (``METHOD_CODES``) and float tolerances, as tuples.
     Converting and checking each array costs about what resampling a short stream does."""
     rows, times, flags, out = kernels.resample_streams(stamps, blocks, methods, tolerances, t_query)
-    return ResampledStreams(rows, times, flags, out, tuple(b.shape[1] for b in blocks),
+    widths, starts, start = [], [], 0
+    for block in blocks:
+        widths.append(block.shape[1])
+        starts.append(start)
+        start += block.shape[1]
+    return ResampledStreams(rows, times, flags, out, tuple(widths), tuple(starts),
                             tuple(m == kernels.LINEAR and len(t) >= 2 for m, t in zip(methods, stamps)))
 
 

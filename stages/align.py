@@ -307,6 +307,11 @@ class PreparedStream:
         return out
 
     @functools.cached_property
+    def column_keys(self) -> list[tuple[str, tuple[slice, slice]]]:
+        """Each float field with the index that cuts its columns out of a (rows, total width) block."""
+        return [(f, (slice(None), cols)) for f, cols in self.float_slices.items()]
+
+    @functools.cached_property
     def frame_index(self) -> np.ndarray:
         """A camera stream's video frame per row."""
         return column_array(self.table, "frame_index", self.file)
@@ -559,7 +564,9 @@ def stream_columns(s: PreparedStream, block: np.ndarray, computed: dict[str, np.
     except where computed apart, in the stream's field order."""
     if s.method == "frame_hold":
         return computed
-    return {f: computed[f] if f in computed else block[:, cols] for f, cols in s.float_slices.items()}
+    if not computed:
+        return {f: block[key] for f, key in s.column_keys}
+    return {f: computed[f] if f in computed else block[key] for f, key in s.column_keys}
 
 
 def resample_stream(s: PreparedStream, master: MasterFrames, cfg: AlignConfig, columns: dict,
