@@ -4,7 +4,8 @@ Every task is a pure function of its arguments that writes only its own output f
 on the executor or the worker count: they are returned in submission order and the stage writes its index from
 them. An executor that cannot start (Ray not installed, no cluster at the address) fails before any task is
 submitted; a task that raises or a worker that dies fails the whole map, and the stage's ``atomic_outputs``
-then leaves no partial output.
+then leaves no partial output. A pool worker exits when its stage does, even a stage killed outright
+(``die_with_stage``), so no worker writes into staging after its stage has gone.
 
 Tasks whose output depends on what their process did before (``fresh_process_per_task``) each get a
 process of their own that has run nothing else: see ``map_tasks``.
@@ -16,7 +17,10 @@ project directory on a shared filesystem, and the same environment on every node
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
+import select
 import socket
+import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any, Literal
@@ -58,6 +62,32 @@ def _progress(stage: str | None, done: int, total: int, what: str) -> None:
         progress(stage, done, total, what)
 
 
+def die_with_stage(stage_pid: int) -> None:
+    """A pool worker's initializer: the worker exits as soon as the stage that started it is gone.
+
+    A stage killed outright (SIGKILL, the OOM killer) runs no cleanup, and its workers would otherwise
+    go on with their tasks, writing episode files into a staging directory that the next run of the
+    stage has meanwhile cleaned and started to fill. The stage is watched through a pidfd (Linux 5.3+),
+    which becomes readable when it exits: the parent-death signal would not do, since a forkserver
+    worker's parent is the forkserver, which every worker keeps alive. Elsewhere a worker ends when it
+    next asks the dead stage for work.
+    """
+    if not hasattr(os, "pidfd_open"):
+        return
+    try:
+        stage = os.pidfd_open(stage_pid)
+    except ProcessLookupError:  # gone already: nobody to work for
+        os._exit(1)
+    except OSError:  # a kernel without pidfds
+        return
+    threading.Thread(target=_exit_when_gone, args=(stage,), name="demogate-stage-watch", daemon=True).start()
+
+
+def _exit_when_gone(pidfd: int) -> None:
+    select.select([pidfd], [], [])
+    os._exit(1)
+
+
 def map_tasks(fn: Callable[..., Any], tasks: Sequence[tuple], cfg: ExecutorConfig, *, stage: str | None = None,
               labels: Sequence[str] | None = None, fresh_process_per_task: bool = False) -> list[Any]:
     """``[fn(*args) for args in tasks]`` on the configured executor, results in task order.
@@ -86,7 +116,8 @@ def map_tasks(fn: Callable[..., Any], tasks: Sequence[tuple], cfg: ExecutorConfi
     else:
         # forkserver: workers never inherit a parent's threads or open renderers (MuJoCo EGL, torch).
         pool_options = dict(mp_context=mp.get_context("forkserver"))
-    with ProcessPoolExecutor(min(cfg.workers, len(tasks)), **pool_options) as pool:
+    with ProcessPoolExecutor(min(cfg.workers, len(tasks)), initializer=die_with_stage,
+                             initargs=(os.getpid(),), **pool_options) as pool:
         futures = [pool.submit(fn, *args) for args in tasks]
         try:
             results = []

@@ -3,6 +3,8 @@
 import os
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 import pytest
 
@@ -42,6 +44,14 @@ def count_calls(x: int) -> tuple[int, int]:
     global _CALLS_IN_THIS_PROCESS
     _CALLS_IN_THIS_PROCESS += 1
     return os.getpid(), _CALLS_IN_THIS_PROCESS
+
+
+def linger(directory: str, x: int) -> int:
+    """Says it started (its pid), waits, then writes what only a worker outliving its stage could write."""
+    Path(directory, f"started-{x}").write_text(str(os.getpid()))
+    time.sleep(4.0)
+    Path(directory, f"late-{x}").write_text("written after the stage was killed")
+    return x
 
 
 CONFIGS = [ExecutorConfig(kind="process", workers=1), ExecutorConfig(kind="process", workers=2),
@@ -119,3 +129,26 @@ def test_ray_not_installed_says_so(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert "refused: params.yaml: executor.kind: executor.kind=ray but Ray is not installed" in out.stdout
     assert out.stdout.count("1\n") == 0  # the task never ran
+
+
+@pytest.mark.skipif(not hasattr(os, "pidfd_open"), reason="workers watch their stage through a pidfd (Linux)")
+@pytest.mark.parametrize("fresh", [False, True], ids=["forkserver", "spawn"])
+def test_workers_die_with_a_killed_stage_and_write_nothing_after_it(tmp_path, fresh):
+    code = ("from demogate.executor import ExecutorConfig, map_tasks; from tests.lib.test_executor import linger; "
+            f"map_tasks(linger, [({str(tmp_path)!r}, x) for x in range(2)], ExecutorConfig(kind='process', "
+            f"workers=2), fresh_process_per_task={fresh})")
+    stage = subprocess.Popen([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[2])
+    try:
+        deadline = time.monotonic() + 120
+        while len(list(tmp_path.glob("started-*"))) < 2:
+            assert stage.poll() is None and time.monotonic() < deadline, "the workers never started"
+            time.sleep(0.05)
+    finally:
+        stage.kill()  # SIGKILL: no cleanup runs in the stage
+        stage.wait()
+    workers = [int(f.read_text()) for f in tmp_path.glob("started-*")]
+    time.sleep(5.0)  # past the tasks' end, had they gone on
+    assert not list(tmp_path.glob("late-*")), "a worker went on after its stage was killed"
+    for pid in workers:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
