@@ -70,8 +70,10 @@ def atomic_outputs(*targets: str | Path) -> Iterator[list[Path]]:
 
     Directories and files are both supported: the caller writes into the yielded
     path as if it were the target. On any exception the targets are not touched.
+    What a killed earlier run left staged beside them is removed first (``remove_stale_staging``).
     """
     targets = [Path(t) for t in targets]
+    remove_stale_staging(*targets)
     staging, created = [], []
     for target in targets:
         missing = [p for p in reversed(target.parents) if not p.exists()]
