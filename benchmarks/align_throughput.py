@@ -182,7 +182,8 @@ def named_side(jobs: list[Job], t_master: np.ndarray):
     from stages.align import stream_columns
 
     resampled, computed = align_side(jobs, t_master)
-    return [stream_columns(j.stream, resampled.block(k), computed[k]) for k, j in enumerate(jobs)], resampled.times[:, 1]
+    columns = [stream_columns(j.stream, resampled.block(k), computed[k]) for k, j in enumerate(jobs)]
+    return columns, resampled.times[:, 1]
 
 
 def reference_side(jobs: list[Job], frame_times: list[float], times: list[list[float]]):

@@ -96,6 +96,10 @@ def resample_blocks(stamps: tuple[np.ndarray, ...], blocks: tuple[np.ndarray, ..
     streams so (align's prepared streams): C-contiguous float64 stamps (N_s,) and blocks (N_s, k_s)
     (``NO_COLUMNS`` for frames), method codes (``METHOD_CODES``) and float tolerances, as tuples.
     Converting and checking each array costs about what resampling a short stream does."""
+    if not stamps:  # no stream besides the master: nothing to compile a call for
+        n_query = len(t_query)
+        return ResampledStreams(np.empty((0, 4, n_query), np.intp), np.empty((0, 2, n_query)),
+                                np.empty((0, 2, n_query), bool), np.empty(0), (), (), ())
     rows, times, flags, out = kernels.resample_streams(stamps, blocks, methods, tolerances, t_query)
     widths, starts, start = [], [], 0
     for block in blocks:

@@ -535,7 +535,8 @@ class MasterFrames:
     clock_source: str
 
 
-def resample_episode(streams: list[PreparedStream], t: np.ndarray) -> tuple[ResampledStreams, list[dict[str, np.ndarray]]]:
+def resample_episode(streams: list[PreparedStream],
+                     t: np.ndarray) -> tuple[ResampledStreams, list[dict[str, np.ndarray]]]:
     """Every stream of an episode (the master's excepted) at its master frames ``t``, in one compiled call.
 
     Observations are interpolated (quaternions slerped), commands held as they are, quaternions

@@ -171,6 +171,10 @@ def test_streams_in_one_call_give_what_each_gives_alone():
         assert joint.values.shape == (len(q), width)
 
 
+def test_no_streams_besides_the_master_give_no_results():
+    assert resample_streams([], np.array([0.0, 1.0])) == []
+
+
 def test_sorted_queries_at_any_rate_ratio_find_what_searchsorted_finds():
     """The search predicts each row from the previous step: streams much faster and much slower
     than the queries, jittered, with a gap and a burst, must still land on searchsorted's rows."""
