@@ -41,7 +41,6 @@ from demogate.stage import (
     progress,
     read_not_applicable,
     read_params,
-    remove_stale_staging,
     run_stage,
     write_not_applicable,
 )
@@ -329,7 +328,6 @@ def main() -> None:
     releases = ReleaseStore(params.convert.release_store)
     if params.convert.parent_version is not None:
         releases.require_published(params.convert.parent_version, PARAMS_FILE, "convert.parent_version")
-    remove_stale_staging(OUT, LINEAGE, SUMMARY)  # what a killed run left: never a release, never reused
     with atomic_outputs(OUT, LINEAGE, SUMMARY) as (out, lineage, summary):
         upstream = read_not_applicable(SPLITS)
         if upstream is not None:

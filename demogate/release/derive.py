@@ -43,7 +43,7 @@ from demogate.release.store import (
     git_state,
     utc_now,
 )
-from demogate.stage import atomic_outputs, remove_stale_staging
+from demogate.stage import atomic_outputs
 from schemas.calibration import CalibrationEpoch, CalibrationRegistry
 from schemas.raw import CalibrationCapture, CollectionBlock
 from schemas.release import CALIBRATION_EPOCH_TABLE_FILE, CalibrationEpochTable, ReleaseLineage, ReleaseManifest
@@ -228,8 +228,7 @@ def derive_calibration_correction(release_store: ReleaseStore, raw_store: RawSto
     moved = relink.moved_indices()
 
     target = release_store.candidate_dir(version)
-    remove_stale_staging(target)
-    with atomic_outputs(target) as (out,):
+    with atomic_outputs(target) as (out,):  # which first removes what a killed derivation left staged
         source = parent_dir / parent.dataset_dir
         dataset = out / manifest.dataset_dir
         data_files = {str(p.relative_to(source)) for p in
