@@ -7,6 +7,7 @@ directory, no readable meta/info.json, or an output path inside the audited data
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import sys
 from pathlib import Path
@@ -77,3 +78,16 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_UNUSABLE
     worst = report.worst()
     return EXIT_FINDINGS if worst is not None and worst >= Severity.parse(args.fail_on) else EXIT_CLEAN
+
+
+def run() -> None:
+    """The command's entry point: main() with the arguments given, then exit with its code.
+
+    Every object loaded so far goes to the collector's permanent generation first: the interpreter's final
+    collections would otherwise walk all of numpy's and pyarrow's objects (~20 ms, a tenth of a run) just
+    before the process ends and the system takes its memory back anyway.
+    """
+    gc.enable()  # ``python -m demogate.audit`` turns it off while the modules load
+    code = main()
+    gc.freeze()
+    sys.exit(code)

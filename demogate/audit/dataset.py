@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
+from pyarrow._parquet import ParquetReader
 
 from demogate.audit.findings import Finding, Severity
 from demogate.audit.mp4 import Unsupported, read_sample_times
@@ -154,12 +154,21 @@ def _read_json(ds: AuditDataset, name: str) -> Any:
         return None
 
 
+def _open_parquet(path: Path) -> ParquetReader:
+    # pyarrow.parquet's ParquetFile wraps this reader; importing that module also loads pyarrow.fs (S3, SSL:
+    # ~15 ms per run, a tenth of an audit) for the local files an audit reads.
+    reader = ParquetReader()
+    reader.open(str(path))
+    return reader
+
+
 def _read_parquet(ds: AuditDataset, path: Path, columns: list[str] | None = None) -> pa.Table | None:
-    # ParquetFile, not pq.read_table: the latter imports pyarrow.dataset and pandas (half a second per run).
+    # Not pq.read_table: that imports pyarrow.dataset and pandas (half a second per run).
     # Arrow's thread pools take ~6 ms to start, more than a small file takes to decode on one thread.
     try:
-        return pq.ParquetFile(path).read(columns=columns,
-                                         use_threads=path.stat().st_size > PARQUET_THREADS_BYTES)
+        reader = _open_parquet(path)
+        leaves = None if columns is None else [i for i, p in enumerate(reader.column_paths) if p[0] in columns]
+        return reader.read_all(column_indices=leaves, use_threads=path.stat().st_size > PARQUET_THREADS_BYTES)
     except (pa.ArrowException, OSError) as exc:
         ds.note("structure.parquet_unreadable", path, f"unreadable Parquet ({exc})")
         return None
@@ -215,7 +224,7 @@ def _episode_meta_columns(ds: AuditDataset, file: Path, numeric: set[str]) -> li
     """The columns the checks use: bookkeeping and the moments of numeric features, not image stats or
     quantiles (most of the file's width)."""
     try:
-        names = pq.ParquetFile(file).schema_arrow.names
+        names = _open_parquet(file).schema_arrow.names
     except (pa.ArrowException, OSError):
         return None  # the full read reports it
     return [n for n in names if not n.startswith("stats/") or (

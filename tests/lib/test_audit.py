@@ -738,8 +738,8 @@ def test_robot_limits_are_cached_by_their_sources_content(tmp_path):
 
 def test_an_audit_run_loads_no_video_decoder_simulator_or_dataframe_stack(panda_clean, tmp_path):
     """What makes the audit fast: a run on a LeRobot dataset imports numpy and pyarrow, not PyAV, MuJoCo,
-    pyarrow.compute, numpy.ma, pydantic, pandas, torch or LeRobot."""
-    heavy = ["av", "mujoco", "pyarrow.compute", "pandas", "torch", "lerobot", "h5py", "numpy.ma", "pydantic"]
+    pyarrow.compute, pyarrow.fs, numpy.ma, pydantic, pandas, torch or LeRobot."""
+    heavy = ["av", "mujoco", "pyarrow.compute", "pyarrow.fs", "pandas", "torch", "lerobot", "h5py", "numpy.ma", "pydantic"]
     code = ("import sys; from demogate.audit.cli import main; code = main(sys.argv[1:]); "
             f"print([m for m in {heavy!r} if m in sys.modules]); sys.exit(code)")
     env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path / "cache"), "PYTHONPATH": str(REPO)}
