@@ -132,10 +132,13 @@ def test_ray_not_installed_says_so(tmp_path):
 
 
 @pytest.mark.skipif(not hasattr(os, "pidfd_open"), reason="workers watch their stage through a pidfd (Linux)")
-@pytest.mark.parametrize("fresh", [False, True], ids=["forkserver", "spawn"])
-def test_workers_die_with_a_killed_stage_and_write_nothing_after_it(tmp_path, fresh):
+@pytest.mark.parametrize("kind,fresh", [("process", False), ("process", True), ("ray", False)],
+                         ids=["forkserver", "spawn", "ray-local"])
+def test_workers_die_with_a_killed_stage_and_write_nothing_after_it(tmp_path, kind, fresh):
+    # Ray: the local cluster the stage started shares the stage's fate, and its raylet ends the workers leased
+    # to the dead driver's job (Ray's own agents take up to a minute more to notice; they run no task).
     code = ("from demogate.executor import ExecutorConfig, map_tasks; from tests.lib.test_executor import linger; "
-            f"map_tasks(linger, [({str(tmp_path)!r}, x) for x in range(2)], ExecutorConfig(kind='process', "
+            f"map_tasks(linger, [({str(tmp_path)!r}, x) for x in range(2)], ExecutorConfig(kind={kind!r}, "
             f"workers=2), fresh_process_per_task={fresh})")
     stage = subprocess.Popen([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[2])
     try:
