@@ -116,6 +116,27 @@ def _need_episodes(ds: AuditDataset) -> None:
         raise CheckNotApplicable("no episode rows could be read from data/")
 
 
+def _median_of_sorted(ordered: np.ndarray) -> np.ndarray:
+    """np.median along the last axis of rows already sorted along it (no NaN), the same floats."""
+    n = ordered.shape[-1]
+    if n % 2:
+        return ordered[..., n // 2]
+    return (ordered[..., n // 2 - 1] + ordered[..., n // 2]) / 2
+
+
+def _quantile_of_sorted(ordered: np.ndarray, q: float) -> np.ndarray:
+    """np.quantile(values, q, axis=-1) (its default linear method) of rows already sorted along the last axis,
+    the same floats: the two order statistics around q * (n - 1) and numpy's own interpolation between them.
+    Taken from a sort the caller needed anyway, without np.quantile's partition and per-call overhead."""
+    n = ordered.shape[-1]
+    virtual = q * (n - 1)
+    below = int(np.floor(virtual))
+    above = min(below + 1, n - 1)
+    a, b, t = ordered[..., below], ordered[..., above], virtual - below
+    # numpy's _lerp: from the nearer end, so t = 1 gives b exactly.
+    return b - (b - a) * (1 - t) if t >= 0.5 else a + (b - a) * t
+
+
 def finite_median(values: np.ndarray, axis: int = -1) -> np.ndarray:
     """np.median of values without NaN (the same floats), without the NaN check in np.median that imports
     numpy.ma (~17 ms, a quarter of an audit's own time)."""
@@ -595,10 +616,11 @@ def check_spikes(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
             if rows.timestamp is not None and fps and len(rows.timestamp) == len(values):
                 # Speed per period, so a genuine drop's long step is not called a spike.
                 steps = steps / np.clip(np.diff(rows.timestamp) * fps, 1.0, None)
-            median = finite_median(steps, axis=1)
+            ordered = np.sort(steps, axis=1)  # the median and the quantile from one sort
+            median = _median_of_sorted(ordered)
             # Against the neighbouring steps too: a robot that moves faster for a while is not spiking.
             limit = SPIKE_FACTOR * np.maximum(_neighbour_median(steps),
-                                              np.quantile(steps, SPIKE_SCALE_QUANTILE, axis=1)[:, None])
+                                              _quantile_of_sorted(ordered, SPIKE_SCALE_QUANTILE)[:, None])
             if physical is not None:
                 # Far above the typical step but within what the joint can do is a fast move, not a defect.
                 limit = np.maximum(limit, physical[:, None])
@@ -654,8 +676,10 @@ def _best_lag_correlation(action: np.ndarray, state: np.ndarray) -> np.ndarray |
         if len(t) < 2 * MIN_FRAMES_FOR_MOTION:
             break
         if len(t) != a_frames:  # the action samples change only when a lag pushes live ones past the end
-            a, a_frames = _standardised(action[:, t]), len(t)
-        s = _standardised(state[:, t + lag])
+            # np.take, not action[:, t]: an index array on the last axis gives a column-major copy, whose
+            # row reductions run several times slower (np.compress likewise for masks below).
+            a, a_frames = _standardised(np.take(action, t, axis=1)), len(t)
+        s = _standardised(np.take(state, t + lag, axis=1))
         corr = a @ s.T / len(t)
         # Best match per action channel, whichever state dimension and sign: lines up permuted or flipped
         # channels as well as correct ones.
@@ -710,7 +734,8 @@ def check_action_state(ds: AuditDataset, ctx: AuditContext) -> list[Finding]:
                 swapped[i] = k
         # Over the rows where the action changes: a frozen stretch says nothing about its units.
         live = np.r_[True, np.any(np.diff(action, axis=1) != 0, axis=0)]
-        scale = np.std(action[:, live], axis=1) / (np.std(state[:, live], axis=1) + 1e-12)
+        live_action, live_state = np.compress(live, action, axis=1), np.compress(live, state, axis=1)
+        scale = np.std(live_action, axis=1) / (np.std(live_state, axis=1) + 1e-12)
         mismatched = [int(i) for i in np.flatnonzero(moving & ((scale > SCALE_RATIO) | (scale < 1 / SCALE_RATIO)))]
         # Columns of the joint subset are reported as the feature's own dimensions.
         if mismatched:

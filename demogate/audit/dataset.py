@@ -325,12 +325,14 @@ def _read_data(ds: AuditDataset) -> None:
         arrays = {k: _vectors(table.column(k)) for k in wanted if k in table.column_names}
         bookkeeping = {k: _numpy(table.column(k)) for k in BOOKKEEPING
                        if k in table.column_names and k != "episode_index"}
-        # Rows of one episode are contiguous in LeRobot's writer, but a stable sort makes no such assumption.
-        order = np.argsort(episode_col, kind="stable")
-        eps, starts = np.unique(episode_col[order], return_index=True)
-        bounds = list(starts) + [len(order)]
+        # LeRobot's writer keeps each episode's rows together and in order: they are then views of the file's
+        # arrays, not copies. Any other order is put right by a stable sort, whose index copies the rows.
+        in_order = bool(np.all(episode_col[1:] >= episode_col[:-1]))
+        order = None if in_order else np.argsort(episode_col, kind="stable")
+        eps, starts = np.unique(episode_col if in_order else episode_col[order], return_index=True)
+        bounds = list(starts) + [len(episode_col)]
         for ep, lo, hi in zip(eps.tolist(), bounds[:-1], bounds[1:]):
-            rows = order[lo:hi]
+            rows = slice(lo, hi) if in_order else order[lo:hi]
             if ep in ds.episodes:
                 ds.note("episodes.ledger", file, f"episode {ep} has rows in two data files "
                         f"({ds.episodes[ep].data_file} and {rel})", episode=ep, feature="episode_index")

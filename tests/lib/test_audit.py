@@ -16,6 +16,8 @@ import pytest
 from demogate.audit import Severity, audit
 from demogate.audit.checks import (
     AuditContext,
+    _median_of_sorted,
+    _quantile_of_sorted,
     check_action_state,
     check_duplicates,
     check_frozen,
@@ -205,6 +207,17 @@ def _episode(t: np.ndarray, state: np.ndarray, action: np.ndarray | None = None)
     return ds
 
 
+def test_median_and_quantile_from_one_sort_are_numpy_s_floats_bit_for_bit():
+    rng = np.random.default_rng(3)
+    for n in [*range(1, 30), 899, 900]:
+        for q in (0.0, 0.1, 0.25, 1 / 3, 0.5, 0.75, 0.99, 1.0):
+            x = rng.standard_normal((7, n)) * rng.choice([1e-6, 1.0, 1e6])
+            x[:, : n // 3] = 0.0  # ties, as the steps of a joint holding still have
+            ordered = np.sort(x, axis=1)
+            np.testing.assert_array_equal(_quantile_of_sorted(ordered, q), np.quantile(x, q, axis=1))
+            np.testing.assert_array_equal(_median_of_sorted(ordered), np.median(x, axis=1))
+
+
 def test_a_drop_moves_the_robot_the_gap_s_worth_a_clock_jump_only_one_period():
     true_t = np.arange(40) / 10.0
     state = np.stack([np.sin(true_t), np.cos(0.5 * true_t)], axis=1)
@@ -285,6 +298,30 @@ def test_frame_index_and_global_index_breaks(panda_copy):
     rewrite_column(panda_copy, 4, "index", index)
     found = {(f.check, f.episode) for f in audit(panda_copy).findings}
     assert {("index.frame_index", 2), ("index.global_index", 4)} <= found
+
+
+def test_rows_of_episodes_interleaved_in_the_data_file_load_as_the_same_episodes(panda_defective, tmp_path):
+    """LeRobot's writer keeps an episode's rows together (the episodes are then views of the file's columns);
+    a file whose rows are shuffled must give the same episodes and the same findings."""
+    import pyarrow.parquet as pq
+
+    root, _ = panda_defective
+    shuffled = shutil.copytree(root, tmp_path / "shuffled")
+    data = sorted((shuffled / "data").glob("*/*.parquet"))[0]
+    table = pq.read_table(data)
+    # Round robin: frame 0 of every episode, then frame 1 of every episode...; each episode's own rows in order.
+    order = np.lexsort((table.column("episode_index").to_numpy(), table.column("frame_index").to_numpy()))
+    assert not np.array_equal(order, np.arange(table.num_rows))
+    pq.write_table(table.take(order), data)
+    in_order, interleaved = load(root), load(shuffled)
+    assert sorted(in_order.episodes) == sorted(interleaved.episodes)
+    for ep, rows in in_order.episodes.items():
+        other = interleaved.episodes[ep]
+        assert set(rows.features) == set(other.features)
+        for key, values in rows.features.items():
+            np.testing.assert_array_equal(values, other.features[key])
+        np.testing.assert_array_equal(rows.frame_index, other.frame_index)
+    assert [f.to_dict() for f in audit(root).findings] == [f.to_dict() for f in audit(shuffled).findings]
 
 
 def test_unreadable_parquet_missing_meta_and_truncated_video_are_findings_naming_the_file(panda_copy):
