@@ -1,6 +1,6 @@
 import gc
 
-# The imports allocate a few hundred thousand objects and no garbage: collecting while they load only costs
+# The imports create some 40,000 tracked objects and no garbage: collecting while they load only costs
 # time (~5 ms). run() freezes what they made and turns the collector back on before the audit starts.
 gc.disable()
 
