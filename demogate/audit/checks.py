@@ -140,13 +140,10 @@ def _quantile_of_sorted(ordered: np.ndarray, q: float) -> np.ndarray:
 def finite_median(values: np.ndarray, axis: int = -1) -> np.ndarray:
     """np.median of values without NaN (the same floats), without the NaN check in np.median that imports
     numpy.ma (~17 ms, a quarter of an audit's own time)."""
-    ordered = np.sort(values, axis=axis)
-    n = ordered.shape[axis]
-    if n == 0:
-        return np.full(np.delete(ordered.shape, axis % ordered.ndim), np.nan)
-    if n % 2:
-        return np.take(ordered, n // 2, axis=axis)
-    return (np.take(ordered, n // 2 - 1, axis=axis) + np.take(ordered, n // 2, axis=axis)) / 2
+    ordered = np.moveaxis(np.sort(values, axis=axis), axis, -1)
+    if ordered.shape[-1] == 0:
+        return np.full(ordered.shape[:-1], np.nan)
+    return _median_of_sorted(ordered)
 
 
 def _feature_episodes(ds: AuditDataset, key: str) -> list[Episode]:
