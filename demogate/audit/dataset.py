@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -154,20 +155,18 @@ def _read_json(ds: AuditDataset, name: str) -> Any:
         return None
 
 
-def _open_parquet(path: Path) -> ParquetReader:
-    # pyarrow.parquet's ParquetFile wraps this reader; importing that module also loads pyarrow.fs (S3, SSL:
-    # ~15 ms per run, a tenth of an audit) for the local files an audit reads.
-    reader = ParquetReader()
-    reader.open(str(path))
-    return reader
+def _read_parquet(ds: AuditDataset, path: Path, keep: Callable[[str], bool] | None = None) -> pa.Table | None:
+    """The file's columns (those whose name ``keep`` accepts, if given), or None with a finding naming the file.
 
-
-def _read_parquet(ds: AuditDataset, path: Path, columns: list[str] | None = None) -> pa.Table | None:
-    # Not pq.read_table: that imports pyarrow.dataset and pandas (half a second per run).
-    # Arrow's thread pools take ~6 ms to start, more than a small file takes to decode on one thread.
+    pyarrow.parquet's ParquetFile wraps this reader; importing that module also loads pyarrow.fs (S3, SSL:
+    ~15 ms per run, a tenth of an audit) for the local files an audit reads. Not pq.read_table either: that
+    imports pyarrow.dataset and pandas (half a second per run). Arrow's thread pools take ~6 ms to start,
+    more than a small file takes to decode on one thread.
+    """
     try:
-        reader = _open_parquet(path)
-        leaves = None if columns is None else [i for i, p in enumerate(reader.column_paths) if p[0] in columns]
+        reader = ParquetReader()
+        reader.open(str(path))
+        leaves = None if keep is None else [i for i, p in enumerate(reader.column_paths) if keep(p[0])]
         return reader.read_all(column_indices=leaves, use_threads=path.stat().st_size > PARQUET_THREADS_BYTES)
     except (pa.ArrowException, OSError) as exc:
         ds.note("structure.parquet_unreadable", path, f"unreadable Parquet ({exc})")
@@ -220,15 +219,13 @@ def _read_tasks(ds: AuditDataset) -> None:
     ds.tasks = {int(i): t for i, t in zip(table.column("task_index").to_pylist(), texts)}
 
 
-def _episode_meta_columns(ds: AuditDataset, file: Path, numeric: set[str]) -> list[str] | None:
-    """The columns the checks use: bookkeeping and the moments of numeric features, not image stats or
-    quantiles (most of the file's width)."""
-    try:
-        names = _open_parquet(file).schema_arrow.names
-    except (pa.ArrowException, OSError):
-        return None  # the full read reports it
-    return [n for n in names if not n.startswith("stats/") or (
-        len(parts := n.split("/")) == 3 and parts[1] in numeric and parts[2] in ("mean", "std", "min", "max"))]
+def _episode_meta_column(numeric: set[str]) -> Callable[[str], bool]:
+    """Whether the checks use a meta/episodes column: bookkeeping and the moments of numeric features, not
+    image stats or quantiles (most of the file's width)."""
+    def used(name: str) -> bool:
+        return not name.startswith("stats/") or (len(parts := name.split("/")) == 3 and parts[1] in numeric
+                                                  and parts[2] in ("mean", "std", "min", "max"))
+    return used
 
 
 def _read_episode_meta(ds: AuditDataset) -> None:
@@ -237,9 +234,9 @@ def _read_episode_meta(ds: AuditDataset) -> None:
         ds.note("structure.meta_missing", ds.root / "meta/episodes", "no episode metadata "
                 "(meta/episodes/chunk-*/file-*.parquet)")
         return
-    numeric = set(ds.numeric_features())
+    used = _episode_meta_column(set(ds.numeric_features()))
     for file in files:
-        table = _read_parquet(ds, file, columns=_episode_meta_columns(ds, file, numeric))
+        table = _read_parquet(ds, file, keep=used)
         if table is None:
             continue
         if "episode_index" not in table.column_names:
