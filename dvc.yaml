@@ -67,12 +67,12 @@ stages:
     metrics: [{summaries/split.json: {cache: false}}]
   convert:
     cmd: python -m stages.convert
-    deps: [stages/convert.py, demogate/lerobot_io.py, demogate/timing.py, demogate/release_stats.py, demogate/video.py, demogate/release_manifest.py,
+    deps: [stages/convert.py, demogate/lerobot_io.py, demogate/executor.py, demogate/io.py, demogate/timing.py, demogate/release_stats.py, demogate/video.py, demogate/release_manifest.py,
            demogate/release/store.py, demogate/sim/kinematics.py, demogate/sim/scene.py, demogate/sim/safety.py,
            schemas, requirements.lock, data/raw_store, data/aligned, data/calibration, data/splits,
            reports/gates/gate_a.json, reports/gates/gate_b.json,
            reports/gates/gate_c.json, reports/gates/gate_d.json]
-    params: [robot, task, convert]
+    params: [robot, task, convert, executor]
     outs: [data/release, {data/release_lineage.json: {cache: false}}]
     metrics: [{summaries/convert.json: {cache: false}}]
   gate_e:

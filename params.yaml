@@ -414,6 +414,7 @@ convert:
   version: 1.0.0
   parent_version: null
   video_codec: libx264
+  episodes_per_shard: 6
   release_store: releases
 train:
   splits:

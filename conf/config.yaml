@@ -16,7 +16,7 @@ defaults:
   - _self_
   - experiment: null
 
-# Per-episode work (capture_sim, ingest, align, gates A-D) runs through this executor: a local process pool,
+# Per-episode work (capture_sim, ingest, align, gates A-D, convert's shards) runs through this executor: a local pool,
 # or Ray (`-S executor.kind=ray`, a local cluster; `-S executor.ray_address=ray://head:10001` for an existing one).
 # Outputs are byte-identical whichever runs them.
 executor:

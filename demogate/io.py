@@ -63,6 +63,26 @@ def sha256_json(data) -> str:
     return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()
 
 
+def read_tree(root: str | Path) -> dict[str, bytes]:
+    """Every file under ``root``: its path relative to ``root`` (POSIX) -> its bytes. A directory a worker wrote
+    in its own scratch space travels back to the stage this way, whatever machine ran it."""
+    root = Path(root)
+    return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def write_tree(root: str | Path, files: dict[str, bytes]) -> Path:
+    """Write what :func:`read_tree` read under ``root`` (which must not exist yet); returns ``root``."""
+    root = Path(root)
+    root.mkdir(parents=True)
+    for rel, data in files.items():
+        path = root / rel
+        if root.resolve() not in path.resolve().parents:
+            raise ValueError(f"{root}: {rel!r} lies outside the tree")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(data)
+    return root
+
+
 def table_from_columns(columns: dict[str, np.ndarray]) -> pa.Table:
     """Vectors become fixed-size lists so width is part of the stored type."""
     arrays = {}

@@ -13,6 +13,9 @@ Facts this module is built around (checked against the installed lerobot source)
 - ``__getitem__`` converts python floats with ``torch.tensor`` (float32), so a float64 column is read
   back as float32 through the torch path, and ``(1,)`` features come back as scalars. Full-precision
   values are in the parquet files: use :func:`read_columns`.
+- ``save_episode`` encodes an episode's videos in the writing process. To spread that work over processes or
+  machines, write consecutive runs of episodes as shards (``write_dataset(..., first_uuid_index=k)``) and
+  join them with :func:`merge_datasets`, which goes through LeRobot's own ``aggregate_datasets``.
 """
 
 from __future__ import annotations
@@ -247,6 +250,7 @@ def write_dataset(
     crf: int | None = None,
     overwrite: bool = False,
     parallel_encoding: bool = False,
+    first_uuid_index: int = 0,
 ) -> DatasetSummary:
     """Write ``episodes`` as a LeRobotDataset v3 at ``root`` and return what was written.
 
@@ -255,6 +259,8 @@ def write_dataset(
     ``progress(episode_index, episode_uuid, n_frames)`` is called after each saved episode.
     ``video_codec`` (``"libx264"``/``"h264"``, ``"hevc"``, ``"libsvtav1"``...) and ``crf`` override
     LeRobot's default encoder (libsvtav1, crf 30, GOP 2).
+    ``first_uuid_index``: the ``demogate.episode_uuid_index`` of the first episode, for a shard that holds
+    episodes ``first_uuid_index...`` of a release :func:`merge_datasets` will join.
     """
     from lerobot.configs import RGBEncoderConfig
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -305,7 +311,7 @@ def write_dataset(
                     raise ValueError(f"episode {ep.episode_uuid} given twice")
                 seen.add(ep.episode_uuid)
                 index = len(uuids)
-                for frame in _episode_frames(ep, features, index):
+                for frame in _episode_frames(ep, features, first_uuid_index + index):
                     ds.add_frame(frame)
                 # LeRobot's parallel path forks a process pool per episode from a process that already
                 # runs torch/encoder threads (fork-after-threads can deadlock); off unless asked for.
@@ -320,19 +326,11 @@ def write_dataset(
             ds.finalize()
         if not uuids:
             raise ValueError("no episodes to write")
-        _write_episode_map(build_root, uuids)
+        _write_episode_map(build_root, uuids, first_uuid_index)
         images_dir = build_root / "images"
         if images_dir.is_dir() and not any(p.is_file() for p in images_dir.rglob("*")):
             shutil.rmtree(images_dir)  # LeRobot's PNG staging area, empty once videos are encoded
-        old = staging / "replaced"
-        if root.exists():
-            os.replace(root, old)
-        try:
-            os.replace(build_root, root)
-        except BaseException:
-            if old.exists() and not root.exists():
-                os.replace(old, root)  # put the previous release back rather than lose both
-            raise
+        _replace_root(build_root, root, staging)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
 
@@ -347,21 +345,99 @@ def write_dataset(
     )
 
 
-def _write_episode_map(root: Path, uuids: list[str]) -> None:
+def _replace_root(build_root: Path, root: Path, staging: Path) -> None:
+    old = staging / "replaced"
+    if root.exists():
+        os.replace(root, old)
+    try:
+        os.replace(build_root, root)
+    except BaseException:
+        if old.exists() and not root.exists():
+            os.replace(old, root)  # put the previous release back rather than lose both
+        raise
+
+
+def merge_datasets(root: str | Path, parts: Sequence[str | Path], repo_id: str, *,
+                   overwrite: bool = False) -> DatasetSummary:
+    """Join ``parts`` (shards from :func:`write_dataset`, in order) into one LeRobotDataset v3 at ``root``.
+
+    LeRobot's ``aggregate_datasets`` copies the rows and appends the videos (remuxed, never re-encoded);
+    episode ``k`` of the result is the ``k``-th episode of the parts taken in order. Each part must start
+    at the ``demogate.episode_uuid_index`` where the previous one ended. Two things are set back to what
+    ``write_dataset`` writes, so the result does not depend on how the episodes were sharded and the
+    same parts always give the same bytes:
+
+    - the data files keep the parts' Arrow schema (fixed-size lists, LeRobot's feature metadata), where
+      aggregation, going through pandas, would leave variable-length lists;
+    - ``meta/stats.json`` lists features in the dataset's order (aggregation iterates a set of names).
+
+    Built in a temporary sibling and renamed into place like :func:`write_dataset`.
+    """
+    from lerobot.datasets.aggregate import aggregate_datasets
+    from lerobot.datasets.io_utils import load_stats, write_stats, write_table_one_row_group_per_episode
+    import pyarrow.parquet as pq
+
+    root = Path(root)
+    parts = [Path(p) for p in parts]
+    if not parts:
+        raise ValueError(f"{root}: no datasets to merge")
+    if root.exists() and not overwrite:
+        raise FileExistsError(f"{root}: dataset root already exists (pass overwrite=True to replace it)")
+    uuids: list[str] = []
+    for part in parts:
+        first, part_uuids = _episode_map_payload(part)
+        if first != len(uuids):
+            raise ValueError(f"{part / EPISODE_MAP_FILE}: first_uuid_index: {first}, but the parts before it "
+                             f"hold {len(uuids)} episodes")
+        uuids += part_uuids
+    if len(set(uuids)) != len(uuids):
+        raise ValueError(f"{root}: an episode is in more than one of the parts {[str(p) for p in parts]}")
+    data_schema = pq.read_schema(next(iter(sorted((parts[0] / "data").rglob("*.parquet")))))
+
+    root.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{root.name}.partial-", dir=root.parent))
+    build_root = staging / "dataset"
+    try:
+        aggregate_datasets([repo_id] * len(parts), repo_id, roots=parts, aggr_root=build_root)
+        for path in sorted((build_root / "data").rglob("*.parquet")):
+            write_table_one_row_group_per_episode(pq.read_table(path).cast(data_schema), path)
+        info = json.loads((build_root / "meta/info.json").read_text())
+        stats = load_stats(build_root)
+        write_stats({key: stats[key] for key in info["features"] if key in stats}, build_root)
+        _write_episode_map(build_root, uuids)
+        _replace_root(build_root, root, staging)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    lengths = _episode_lengths(root)
+    return DatasetSummary(root=root, repo_id=repo_id, fps=int(info["fps"]), n_episodes=len(uuids),
+                          n_frames=int(sum(lengths)), frames_per_episode=lengths, episode_uuids=uuids)
+
+
+def _episode_lengths(root: Path) -> list[int]:
+    import pyarrow.parquet as pq
+
+    files = sorted((root / "meta" / "episodes").rglob("*.parquet"))
+    rows = [pq.read_table(f, columns=["episode_index", "length"]).to_pydict() for f in files]
+    by_index = {i: n for r in rows for i, n in zip(r["episode_index"], r["length"])}
+    return [int(by_index[i]) for i in range(len(by_index))]
+
+
+def _write_episode_map(root: Path, uuids: list[str], first_uuid_index: int = 0) -> None:
     path = root / EPISODE_MAP_FILE
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = {
         "schema_version": EPISODE_MAP_SCHEMA,
         "key": EPISODE_UUID_INDEX_KEY,
-        # demogate.episode_uuid_index values index this list; it also equals the episode_index at write
-        # time, but survives LeRobot tools that renumber episode_index (delete/split/merge).
+        # demogate.episode_uuid_index value first_uuid_index + i names episode_uuids[i]. In a whole release
+        # (first 0) it also equals the episode_index at write time, but survives LeRobot tools that renumber
+        # episode_index (delete/split/merge); a shard of a release starts where the one before it ended.
+        "first_uuid_index": first_uuid_index,
         "episode_uuids": uuids,
     }
     path.write_text(json.dumps(payload, indent=2) + "\n")
 
 
-def read_episode_map(root: str | Path) -> dict[int, str]:
-    """``demogate.episode_uuid_index`` value -> episode uuid, as stored by :func:`write_dataset`."""
+def _episode_map_payload(root: str | Path) -> tuple[int, list[str]]:
     path = Path(root) / EPISODE_MAP_FILE
     try:
         payload = json.loads(path.read_text())
@@ -369,7 +445,16 @@ def read_episode_map(root: str | Path) -> dict[int, str]:
         raise ValueError(f"{path}: no demogate episode map (not written by demogate.write_dataset?)") from exc
     if payload.get("schema_version") != EPISODE_MAP_SCHEMA:
         raise ValueError(f"{path}: unknown schema {payload.get('schema_version')!r}")
-    return dict(enumerate(payload["episode_uuids"]))
+    first = payload.get("first_uuid_index", 0)
+    if not isinstance(first, int) or first < 0:
+        raise ValueError(f"{path}: first_uuid_index: {first!r} is not a non-negative integer")
+    return first, list(payload["episode_uuids"])
+
+
+def read_episode_map(root: str | Path) -> dict[int, str]:
+    """``demogate.episode_uuid_index`` value -> episode uuid, as stored by :func:`write_dataset`."""
+    first, uuids = _episode_map_payload(root)
+    return dict(enumerate(uuids, start=first))
 
 
 # ----------------------------------------------------------------------------------------------------

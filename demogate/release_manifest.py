@@ -81,6 +81,15 @@ class RangeAccumulator:
             lo, hi = np.fmin(self._min[key], lo), np.fmax(self._max[key], hi)
         self._min[key], self._max[key] = lo, hi
 
+    def merge(self, other: RangeAccumulator) -> None:
+        """Take in the ranges ``other`` measured (e.g. over another shard's frames); min and max are exact, so
+        the result does not depend on how the frames were split or in which order the parts are merged."""
+        for key, lo in other._min.items():
+            hi = other._max[key]
+            if key in self._min:
+                lo, hi = np.fmin(self._min[key], lo), np.fmax(self._max[key], hi)
+            self._min[key], self._max[key] = lo, hi
+
     def measured(self, key: str) -> tuple[list[float] | None, list[float] | None]:
         if key not in self._min:
             return None, None

@@ -59,3 +59,17 @@ def add_to_span(name: str, seconds: float) -> None:
     timings = _ACTIVE.get()
     if timings is not None:
         timings.spans[name] = timings.spans.get(name, 0.0) + seconds
+
+
+def record_task_spans(map_wall_s: float, task_spans: list[dict[str, float]], names: tuple[str, ...]) -> None:
+    """Credit the caller's timings with the wall time it spent waiting on ``names`` in executor tasks.
+
+    The tasks run in other processes, possibly several at once, so their own spans do not add up to the
+    stage's wall time. Each task records its whole run as span ``task``; the wall time the stage waited on
+    the map is split in the proportions the tasks measured: span ``name`` gets map wall time x (``name``
+    seconds of all tasks / ``task`` seconds of all tasks), and the rest is none of ``names``. Process start-up
+    lies outside every task's own time, so it is shared out in the same proportions."""
+    busy = sum(s.get("task", 0.0) for s in task_spans)
+    for name in names:
+        share = sum(s.get(name, 0.0) for s in task_spans) / busy if busy > 0 else 0.0
+        add_to_span(name, map_wall_s * share)

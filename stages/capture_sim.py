@@ -33,7 +33,7 @@ from demogate.io import write_json, write_model
 from demogate.recorder import RECORDER_VERSION, CameraRegime, ClockTruth, EpisodeContext, record_episode
 from demogate.video import encode_video
 from demogate.stage import atomic_outputs, load_params, run_stage
-from demogate.timing import add_to_span, recording, span
+from demogate.timing import recording, record_task_spans, span
 from schemas.common import StrictModel
 from schemas.config import RobotConfig, TaskCard
 from schemas.faults import FaultSpec
@@ -700,20 +700,6 @@ def _run_task(task, *args):
     return task(*args)
 
 
-def record_task_spans(map_wall_s: float, task_spans: list[dict[str, float]]) -> None:
-    """Credit the caller's timings with the wall time the stage spent rendering and encoding.
-
-    The tasks run in other processes, possibly several at once, so their own spans do not add up to the
-    stage's wall time. The wall time the stage waited on the map is split in the proportions the tasks
-    measured: ``simulate_render`` gets map wall time x (rendering seconds of all tasks / task seconds of all
-    tasks), ``video_encode`` likewise; the rest (recording, writing Parquet and PNG files) is neither.
-    Process start-up lies outside every task's own time, so it is shared out in the same proportions."""
-    busy = sum(s.get("task", 0.0) for s in task_spans)
-    for name in ("simulate_render", "video_encode"):
-        share = sum(s.get(name, 0.0) for s in task_spans) / busy if busy > 0 else 0.0
-        add_to_span(name, map_wall_s * share)
-
-
 def capture_session(params: CaptureParams, out_dir: Path, truth_dir: Path) -> dict:
     cap = params.capture
     plan = plan_episodes(params)
@@ -738,7 +724,7 @@ def capture_session(params: CaptureParams, out_dir: Path, truth_dir: Path) -> di
     started = time.perf_counter()
     results = map_tasks(_run_task, tasks, params.executor, stage="capture_sim", labels=labels,
                         fresh_process_per_task=True)
-    record_task_spans(time.perf_counter() - started, [r[-1] for r in results])
+    record_task_spans(time.perf_counter() - started, [r[-1] for r in results], ("simulate_render", "video_encode"))
     truths, blocks = [], []
     for (truth, _spans), item, t_start in zip(results, plan, starts):
         truth["scene_camera"] = mounts[item["block_id"]].episode_truth(t_start, truth["duration_s"])

@@ -5,11 +5,23 @@ delta, authority, calibration epoch, ages, uncertainties and masks travel as
 ``demogate.*`` features that LeRobot's policy mapping never mistakes for inputs or
 targets. Frames come from the raw videos by the aligned frame index; nothing is
 zero-filled. The manifest's sections are measured by ``demogate.release_manifest``.
+
+The per-episode work (decoding the raw frames, LeRobot's writer with its video encoding and episode stats)
+runs on the configured executor, one task per shard of ``convert.episodes_per_shard`` consecutive episodes.
+Each task writes its shard with LeRobot's writer in a scratch directory of its own and returns the files'
+bytes, so a task may run on any machine and never writes into the project; this process then joins the
+shards in episode order through LeRobot's ``aggregate_datasets`` (``demogate.lerobot_io.merge_datasets``).
+Shard boundaries come from the config alone, so the release is the same bytes whichever executor and however
+many workers ran the tasks.
 """
 
 from __future__ import annotations
 
 import importlib.metadata
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -18,7 +30,18 @@ from pydantic import Field, ValidationInfo, field_validator
 
 from demogate import release_manifest as rm
 from demogate.errors import InputError
-from demogate.io import column_array, read_model, read_table, sha256_file, sha256_json, write_json, write_model
+from demogate.executor import ExecutorConfig, map_tasks
+from demogate.io import (
+    column_array,
+    read_model,
+    read_table,
+    read_tree,
+    sha256_file,
+    sha256_json,
+    write_json,
+    write_model,
+    write_tree,
+)
 from demogate.lerobot_io import (
     ACTION_KEY,
     EPISODE_UUID_INDEX_KEY,
@@ -27,6 +50,7 @@ from demogate.lerobot_io import (
     AlignedEpisodeFrames,
     DatasetSummary,
     build_features,
+    merge_datasets,
     write_dataset,
 )
 from demogate.release_stats import write_release_stats
@@ -38,13 +62,12 @@ from demogate.stage import (
     PARAMS_FILE,
     atomic_outputs,
     load_params,
-    progress,
     read_not_applicable,
     read_params,
     run_stage,
     write_not_applicable,
 )
-from demogate.timing import recording
+from demogate.timing import record_task_spans, recording, span
 from demogate.verdicts import combined_verdicts
 from demogate.video import decode_video
 from schemas.aligned import MASK_KINDS, AlignedIndex
@@ -93,6 +116,8 @@ class ConvertConfig(StrictModel):
     version: SemVer
     parent_version: SemVer | None
     video_codec: str
+    episodes_per_shard: int = Field(6, ge=1, description="consecutive episodes one executor task writes; joining "
+                                                         "each shard costs about half a second")
     release_store: str = Field("releases", description="directory of published versions (demogate.release.store)")
 
     @field_validator("parent_version")
@@ -109,6 +134,7 @@ class ConvertParams(StrictModel):
     robot: RobotConfig
     task: TaskCard
     convert: ConvertConfig
+    executor: ExecutorConfig
 
 
 def stream_key(stream: str) -> str:
@@ -241,17 +267,24 @@ def convert(params: ConvertParams, out_dir: Path) -> tuple[ReleaseManifest, int]
     fps = int(round(index.fps))
     table, epoch_rows = rm.epoch_table([by_uuid[u].calibration_epochs for u in admitted])
     epoch_of = dict(zip(admitted, epoch_rows))
+    per_shard = params.convert.episodes_per_shard
+    tasks = [(STORE.resolve(), ALIGNED.resolve(), [(uuid, by_uuid[uuid].file, epoch_of[uuid])
+                                                   for uuid in admitted[start:start + per_shard]],
+              start, features, fps, params) for start in range(0, len(admitted), per_shard)]
+    labels = [f"episodes {start}-{start + len(episodes) - 1}" for _, _, episodes, start, *_ in tasks]
+    started = time.perf_counter()
+    shards = map_tasks(write_shard, tasks, params.executor, stage="convert", labels=labels)
+    record_task_spans(time.perf_counter() - started, [shard.spans for shard in shards], ("video_encode",))
     ranges = rm.RangeAccumulator()
-
-    def frames():
-        for i, uuid in enumerate(admitted):
-            progress("convert", i + 1, len(admitted), uuid)
-            ep = episode_frames(store, ALIGNED, uuid, by_uuid[uuid].file, params.task.instruction, epoch_of[uuid])
-            measure_frames(ranges, ep, i)
-            yield ep
-
-    summary = write_dataset(out_dir / "dataset", params.convert.repo_id, fps, features, frames(),
-                            robot_type=params.robot.name, video_codec=params.convert.video_codec)
+    # The shards are unpacked inside the stage's staging directory, gone with it should the merge fail.
+    shard_dir = out_dir / ".shards"
+    roots = []
+    for k, shard in enumerate(shards):
+        roots.append(write_tree(shard_dir / f"shard-{k:06d}", shard.files))
+        ranges.merge(shard.ranges)
+        shards[k] = None  # its bytes are on disk now
+    summary = merge_datasets(out_dir / "dataset", roots, params.convert.repo_id)
+    shutil.rmtree(shard_dir)
     # LeRobot's stats.json covers every episode: replace it with train-only stats, one file per split.
     write_release_stats(summary.root, splits, summary.episode_uuids, primary=params.convert.stats_split)
     write_model(out_dir / "dataset" / CALIBRATION_EPOCH_TABLE_FILE, CalibrationEpochTable(entries=table))
@@ -259,6 +292,39 @@ def convert(params: ConvertParams, out_dir: Path) -> tuple[ReleaseManifest, int]
                                 out_dir)
     write_model(out_dir / "manifest.json", manifest)
     return manifest, summary.n_frames
+
+
+@dataclass
+class WrittenShard:
+    """What a shard task returns: its dataset's files (path relative to the shard root -> bytes) and the ranges
+    of every feature over its frames, for the manifest."""
+
+    files: dict[str, bytes]
+    ranges: rm.RangeAccumulator
+    spans: dict[str, float]  # the task's own timings: "task" (all of it) and "video_encode" (LeRobot's encoding)
+
+
+def write_shard(store_root: Path, aligned_dir: Path, episodes: list[tuple[str, str, int]], first_uuid_index: int,
+                features: dict, fps: int, params: ConvertParams) -> WrittenShard:
+    """One executor task: ``episodes`` (uuid, aligned file, calibration epoch row) written by LeRobot's writer as
+    a shard whose episodes are release episodes ``first_uuid_index...``. Everything it reads is named by its
+    arguments and it writes only a scratch directory in its own temporary space, gone on return."""
+    store = RawStore(store_root)
+    ranges = rm.RangeAccumulator()
+
+    def frames():
+        for i, (uuid, file, epoch) in enumerate(episodes):
+            ep = episode_frames(store, aligned_dir, uuid, file, params.task.instruction, epoch)
+            measure_frames(ranges, ep, first_uuid_index + i)
+            yield ep
+
+    with recording() as timings, tempfile.TemporaryDirectory(prefix="demogate-convert-shard-") as scratch:
+        with span("task"):
+            root = Path(scratch) / "dataset"
+            write_dataset(root, params.convert.repo_id, fps, features, frames(), robot_type=params.robot.name,
+                          video_codec=params.convert.video_codec, first_uuid_index=first_uuid_index)
+            files = read_tree(root)
+    return WrittenShard(files=files, ranges=ranges, spans=timings.spans)
 
 
 def measure_frames(ranges: rm.RangeAccumulator, ep: AlignedEpisodeFrames, uuid_index: int) -> None:

@@ -13,6 +13,8 @@ capture:
   calibration: {board_views: 24, probe_views: 2}
 calibrate:
   min_views: 6
+convert:
+  episodes_per_shard: 1  # a shard per episode, so the tests join several on the pool
 train:
   steps: 2
   batch_size: 2

@@ -14,6 +14,7 @@ from demogate.lerobot_io import (
     AlignedEpisodeFrames,
     build_features,
     load_dataset,
+    merge_datasets,
     read_columns,
     read_episode_map,
     subset_stats,
@@ -219,3 +220,61 @@ def test_load_dataset_refuses_non_dataset(tmp_path):
     with pytest.raises(ValueError, match="info.json"):
         load_dataset(tmp_path / "nothing", "demogate/none")
     assert not (tmp_path / "nothing").exists()
+
+
+def _write_shards(tmp_path, episodes, sizes):
+    shards, start = [], 0
+    for k, size in enumerate(sizes):
+        shards.append(write_dataset(tmp_path / f"shard-{k}", "demogate/test", FPS, make_features(),
+                                    episodes[start:start + size], robot_type="panda", video_codec="libx264",
+                                    crf=10, first_uuid_index=start).root)
+        start += size
+    return shards
+
+
+def _tree(root):
+    return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_shards_merged_in_order_are_the_release_written_in_one_go(written, tmp_path):
+    """Shards joined by LeRobot's aggregation: the same rows (schema included), stats, frames and episode map as
+    one write_dataset of all episodes; and the same shards always give the same bytes."""
+    import pyarrow.parquet as pq
+
+    from demogate.video import decode_video
+
+    root, summary, episodes, _ = written
+    shards = _write_shards(tmp_path, episodes, [2, 1])
+    assert read_episode_map(shards[1]) == {2: "uuid-0002"}
+    merged = merge_datasets(tmp_path / "merged", shards, "demogate/test")
+    assert merged.episode_uuids == summary.episode_uuids and merged.frames_per_episode == [30, 24, 30]
+    assert read_episode_map(merged.root) == summary.episode_map
+    for rel in ("data/chunk-000/file-000.parquet",):
+        whole, joined = pq.read_table(root / rel), pq.read_table(merged.root / rel)
+        assert joined.schema.equals(whole.schema, check_metadata=True)
+        assert joined.equals(whole)
+        assert pq.ParquetFile(merged.root / rel).num_row_groups == 3  # one per episode, as the writer leaves it
+    assert json.loads((merged.root / "meta/stats.json").read_text()).keys() == \
+        json.loads((root / "meta/stats.json").read_text()).keys()
+    ds = load_dataset(merged.root, "demogate/test")
+    assert ds.num_episodes == 3 and len(ds) == 84
+    for camera in ("front", "wrist"):
+        rel = f"videos/observation.images.{camera}/chunk-000/file-000.mp4"
+        assert np.array_equal(decode_video(merged.root / rel), decode_video(root / rel))
+    again = merge_datasets(tmp_path / "again", shards, "demogate/test")
+    assert _tree(again.root) == _tree(merged.root)
+    assert not list(tmp_path.glob(".merged.partial-*")) and not list(tmp_path.glob(".again.partial-*"))
+
+
+def test_merge_refuses_shards_out_of_order_or_overlapping_and_leaves_nothing(written, tmp_path):
+    _, _, episodes, _ = written
+    first, second = _write_shards(tmp_path, episodes, [2, 1])
+    with pytest.raises(ValueError, match=r"shard-1/meta/demogate_episodes.json: first_uuid_index: 2, but the "
+                                         r"parts before it hold 0 episodes"):
+        merge_datasets(tmp_path / "merged", [second, first], "demogate/test")
+    with pytest.raises(ValueError, match="shard-0/meta/demogate_episodes.json: first_uuid_index: 0, but the parts "
+                                         "before it hold 2 episodes"):
+        merge_datasets(tmp_path / "merged", [first, first, second], "demogate/test")
+    with pytest.raises(ValueError, match="no datasets to merge"):
+        merge_datasets(tmp_path / "merged", [], "demogate/test")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["shard-0", "shard-1"]

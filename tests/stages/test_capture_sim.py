@@ -164,13 +164,12 @@ def test_same_config_and_seed_give_byte_identical_raw_records_whichever_executor
 
 
 def test_render_and_encode_spans_share_out_the_wall_time_waited_on_the_tasks():
-    from demogate.timing import recording
-    from stages.capture_sim import record_task_spans
+    from demogate.timing import recording, record_task_spans
 
     with recording() as timings:
         # Two tasks of 4 s each, run in parallel within 5 s of wall time: 5 of 8 task seconds rendered.
         record_task_spans(5.0, [{"task": 4.0, "simulate_render": 2.0, "video_encode": 1.0},
-                                {"task": 4.0, "simulate_render": 3.0}])
+                                {"task": 4.0, "simulate_render": 3.0}], ("simulate_render", "video_encode"))
     assert timings.spans == pytest.approx({"simulate_render": 5.0 * 5 / 8, "video_encode": 5.0 * 1 / 8})
 
 

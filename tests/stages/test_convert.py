@@ -5,12 +5,15 @@ from collections import Counter
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+import pytest
 
 from demogate import release_manifest as rm
+from demogate.executor import ExecutorConfig
 from demogate.io import column_array, read_model, read_table
 from demogate.lerobot_io import load_dataset, read_columns
 from demogate.rawstore import RawStore
 from demogate.sim.kinematics import ForwardKinematics
+from demogate.stage import load_params
 from schemas.aligned import AlignedIndex
 from schemas.calibration import CalibrationRegistry
 from schemas.common import SAFETY_EVENT_CODES, AuthorityState, SafetyEventKind
@@ -18,7 +21,8 @@ from schemas.gates import GateReport
 from schemas.raw import AuthorityTransition, SafetyEvent
 from schemas.release import CALIBRATION_EPOCH_KEY, CALIBRATION_EPOCH_TABLE_FILE, CalibrationEpochTable, ReleaseManifest
 from schemas.split import SplitManifest
-from tests.helpers import run_stage
+from stages.convert import ConvertParams, convert
+from tests.helpers import run_stage, snapshot
 
 
 def _manifest(project) -> ReleaseManifest:
@@ -341,3 +345,62 @@ def test_a_camera_an_episode_lacks_is_marked_missing_never_filled_from_another_c
     neighbour = next(e for e in manifest.episodes if e.episode_uuid != uuid)
     real = ds[int(ds.meta.episodes["dataset_from_index"][neighbour.lerobot_index]) + 3]["observation.images.scene"]
     assert real.numpy().std() * 255 > 5  # other episodes keep their real scene frames
+
+
+def _files(root):
+    return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("kind,workers", [("process", 1), ("ray", 2)])
+def test_release_is_byte_identical_across_executors_and_worker_counts(tiny_project, tmp_path, monkeypatch, kind,
+                                                                      workers):
+    """The tiny run's shards were written on the default local pool (2 workers); inline and a local Ray cluster
+    must give the same bytes in every file of the release (parquet, mp4, meta JSON, manifest)."""
+    params = load_params(ConvertParams, tiny_project / "params.yaml")
+    assert params.executor.kind == "process" and params.executor.workers == 2
+    n_episodes = len(_manifest(tiny_project).episodes)
+    assert n_episodes > params.convert.episodes_per_shard  # several shards, so the pool really shared them out
+    monkeypatch.chdir(tiny_project)  # convert reads the project's inputs by their relative paths
+    out = tmp_path / "release"
+    out.mkdir()
+    convert(params.model_copy(update={"executor": ExecutorConfig(kind=kind, workers=workers)}), out)
+    reference, written = _files(tiny_project / "data/release"), _files(out)
+    assert any(rel.endswith(".mp4") for rel in reference) and any(rel.endswith(".parquet") for rel in reference)
+    assert sorted(written) == sorted(reference)
+    assert [rel for rel in reference if written[rel] != reference[rel]] == []
+
+
+def test_the_shard_size_changes_no_row_frame_or_manifest_figure(tiny_project, tmp_path, monkeypatch):
+    """One shard of every episode against the tiny run's shards of two: the same rows, decoded frames and
+    manifest; only how LeRobot's aggregation pieced the mp4 and episode index files together may differ."""
+    from demogate.video import decode_video
+
+    params = load_params(ConvertParams, tiny_project / "params.yaml")
+    monkeypatch.chdir(tiny_project)
+    out = tmp_path / "release"
+    out.mkdir()
+    whole = params.model_copy(update={"convert": params.convert.model_copy(update={"episodes_per_shard": 1000})})
+    convert(whole, out)
+    reference = tiny_project / "data/release"
+    assert (out / "manifest.json").read_bytes() == (reference / "manifest.json").read_bytes()
+    data = "dataset/data/chunk-000/file-000.parquet"
+    assert pq.read_table(out / data).equals(pq.read_table(reference / data))
+    for video in sorted((reference / "dataset/videos").rglob("*.mp4")):
+        assert np.array_equal(decode_video(out / video.relative_to(reference)), decode_video(video)), video.name
+
+
+def test_a_damaged_raw_video_in_a_shard_task_names_the_file_and_leaves_the_release(project_copy):
+    """A task on a worker of the default pool fails: the stage exits 2 naming the raw video, nothing changed."""
+    manifest = _manifest(project_copy)
+    store = RawStore(project_copy / "data/raw_store")
+    uuid = manifest.episodes[-1].episode_uuid
+    (wrist,) = [c for c in store.record(uuid).cameras if c.name == "wrist"]
+    video = store.path(uuid, wrist.video_file)
+    video.chmod(0o644)
+    video.write_bytes(video.read_bytes()[:200])  # a raw object damaged after ingest checked it
+    before = snapshot([project_copy / "data/release", project_copy / "data/release_lineage.json"])
+    proc = run_stage(project_copy, "convert", check=False)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert video.name in proc.stderr
+    assert snapshot([project_copy / "data/release", project_copy / "data/release_lineage.json"]) == before
+    assert not list((project_copy / "data").glob(".release*"))  # the failed run's staging is gone too

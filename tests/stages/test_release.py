@@ -27,6 +27,7 @@ from demogate.release.approvals import ROLE_SECTIONS, section_hashes, unassigned
 from demogate.release.derive import probe_views
 from demogate.release.epoch_relink import dataset_checks
 from demogate.release.store import ReleaseStore, load_candidate
+from demogate.stage import load_params
 from schemas.calibration import CalibrationRegistry
 from schemas.gates import GateReport
 from schemas.release import CALIBRATION_EPOCH_KEY, CalibrationEpochTable, ReleaseManifest
@@ -38,6 +39,7 @@ from schemas.release_store import (
     DerivationRecord,
     semver_key,
 )
+from stages.convert import ConvertParams
 from tests.helpers import run, run_stage, snapshot, stage_env
 
 APPROVERS = {"robot_owner": "rob", "perception_owner": "pia", "ml_owner": "mel", "cell_safety_owner": "cass"}
@@ -493,12 +495,12 @@ def run_until_killed(project: Path, cmd: list[str], trigger) -> tuple[int, list[
     return proc.wait(timeout=900), lines
 
 
-def after_last_episode(n_episodes: int, n_cameras: int):
-    """True once the last episode's videos are closed: convert is finalizing and writing the manifest."""
+def after_last_shard(n_shards: int, n_cameras: int):
+    """True once the shards are being joined and the joined videos are closed: convert is finalizing."""
     state = {"last": False, "closed": 0}
 
     def trigger(line: str) -> bool:
-        state["last"] = state["last"] or line.startswith(f"[convert] {n_episodes}/{n_episodes}")
+        state["last"] = state["last"] or line.startswith(f"[convert] {n_shards}/{n_shards}")
         state["closed"] += state["last"] and "moving the moov atom" in line
         return state["closed"] >= n_cameras
     return trigger
@@ -548,10 +550,13 @@ def test_sigkill_during_publish_and_convert_never_shows_a_partial_release(projec
     published = {manifest.version: tree_state(store.version_dir(manifest.version))}
 
     convert = [sys.executable, "-m", "stages.convert"]
-    n = len(manifest.episodes)
-    triggers = {"episode 1": lambda s: s.startswith(f"[convert] 1/{n}"),
+    # Progress counts shards: each is an executor task writing episodes_per_shard episodes.
+    per_shard = load_params(ConvertParams, project / "params.yaml").convert.episodes_per_shard
+    n = -(-len(manifest.episodes) // per_shard)
+    assert n >= 3
+    triggers = {"shard 1": lambda s: s.startswith(f"[convert] 1/{n}"),
                 "mid-way": lambda s: s.startswith(f"[convert] {n // 2 + 1}/{n}"),
-                "finalize": after_last_episode(n, sum(k.startswith("observation.images.") for k in manifest.features))}
+                "joining": after_last_shard(n, sum(k.startswith("observation.images.") for k in manifest.features))}
     for where, trigger in triggers.items():
         rc, lines = run_until_killed(project, convert, trigger)
         assert rc == -signal.SIGKILL, (where, lines[-3:])
