@@ -8,7 +8,10 @@ Both write the same admitted episodes with the same features into a LeRobotDatas
   ``add_frame`` per frame, ``save_episode`` per episode, ``finalize``; frames come from the same
   ``episode_frames`` (decoding is part of both), nothing is validated, no manifest is written.
 
-Each run is a fresh subprocess; its peak RSS is the ``ru_maxrss`` that ``os.wait4`` reports for it.
+Each run is a fresh subprocess. convert writes its shards in executor workers (forkserver children, whose
+memory ``os.wait4`` on the run never reports), so memory is read from ``/proc`` for the run's whole process
+tree every 50 ms: ``peak_rss_mib`` is the largest total RSS of the run and its workers seen at one moment,
+``largest_process_mib`` the largest single process's own high-water mark (``VmHWM``).
 Episode counts are 1x and 4x the project's admitted episodes: 4x converts the same aligned episodes
 repeated with fresh UUIDs (uuid5 of the original + copy number). The repeated view is built under
 ``--work`` from the project's data, read only: symlinks to its raw objects and aligned tables, plus
@@ -29,6 +32,7 @@ import shlex
 import shutil
 import subprocess
 import sys
+import threading
 import time
 import uuid as uuidlib
 from pathlib import Path
@@ -180,18 +184,75 @@ def child(mode: str, out: Path) -> None:
     print("RESULT " + json.dumps(result), flush=True)
 
 
+def _process_tree(root: int) -> list[int]:
+    """``root`` and every process descended from it, read from /proc (Linux)."""
+    children: dict[int, list[int]] = {}
+    for entry in os.scandir("/proc"):
+        if entry.name.isdigit():
+            try:
+                stat = Path(entry.path, "stat").read_text()
+            except OSError:
+                continue  # gone meanwhile
+            ppid = int(stat.rsplit(")", 1)[1].split()[1])  # after the command name, which may hold spaces
+            children.setdefault(ppid, []).append(int(entry.name))
+    tree, todo = [], [root]
+    while todo:
+        pid = todo.pop()
+        tree.append(pid)
+        todo += children.get(pid, [])
+    return tree
+
+
+def _memory_kib(pid: int) -> tuple[int, int]:
+    """(VmRSS, VmHWM) of ``pid`` in KiB; (0, 0) once it has gone."""
+    try:
+        fields = dict(line.split(":", 1) for line in Path(f"/proc/{pid}/status").read_text().splitlines())
+    except (OSError, ValueError):
+        return 0, 0
+    return (int(fields.get("VmRSS", "0 kB").split()[0]), int(fields.get("VmHWM", "0 kB").split()[0]))
+
+
+class TreeMemory:
+    """Samples a process tree's memory until stopped: the peak total RSS and each process's high-water mark."""
+
+    def __init__(self, root: int, interval_s: float = 0.05):
+        self.root, self.interval_s = root, interval_s
+        self.peak_total_kib, self.hwm_kib = 0, {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            total = 0
+            for pid in _process_tree(self.root):
+                rss, hwm = _memory_kib(pid)
+                total += rss
+                self.hwm_kib[pid] = max(self.hwm_kib.get(pid, 0), hwm)
+            self.peak_total_kib = max(self.peak_total_kib, total)
+            self._stop.wait(self.interval_s)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
 def measure(view: Path, mode: str, out: Path) -> dict:
-    """One fresh process per run: its own peak RSS, not the parent's."""
+    """One fresh process per run: its own memory and its workers', not the parent's."""
     env = dict(os.environ, PYTHONPATH=str(CHECKOUT))
     with open(out.with_suffix(".log"), "w") as log:
         proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--child", mode, "--out", str(out)],
                                 cwd=view, env=env, stdout=subprocess.PIPE, stderr=log, text=True)
-        stdout = proc.stdout.read()
+        memory = TreeMemory(proc.pid)
+        stdout = proc.stdout.read()  # EOF: the run is ending (its workers have been joined)
+        memory.stop()
         _, status, usage = os.wait4(proc.pid, 0)
     if os.waitstatus_to_exitcode(status) != 0:
         raise SystemExit(f"{mode} run failed in {view}; see {out.with_suffix('.log')}")
     result = json.loads(next(line for line in stdout.splitlines() if line.startswith("RESULT "))[7:])
-    result["peak_rss_mib"] = usage.ru_maxrss / 1024  # Linux reports KiB
+    result["peak_rss_mib"] = memory.peak_total_kib / 1024
+    result["largest_process_mib"] = max([usage.ru_maxrss, *memory.hwm_kib.values()]) / 1024  # Linux: KiB
+    result["processes"] = len(memory.hwm_kib)
     result["frames_per_s"] = result["frames"] / result["seconds"]
     return result
 
@@ -221,10 +282,11 @@ def main() -> None:
             rows.append({"factor": factor, "mode": mode, "admitted": n, **result})
             print(json.dumps(rows[-1]), flush=True)
     print()
-    print(f"{'episodes':>8} {'mode':>9} {'frames':>7} {'seconds':>8} {'frames/s':>9} {'peak RSS MiB':>12}")
+    print(f"{'episodes':>8} {'mode':>9} {'frames':>7} {'seconds':>8} {'frames/s':>9} {'peak RSS MiB':>12} "
+          f"{'largest process MiB':>19} {'processes':>9}")
     for r in rows:
         print(f"{r['episodes']:>8} {r['mode']:>9} {r['frames']:>7} {r['seconds']:>8.1f} {r['frames_per_s']:>9.1f} "
-              f"{r['peak_rss_mib']:>12.0f}")
+              f"{r['peak_rss_mib']:>12.0f} {r['largest_process_mib']:>19.0f} {r['processes']:>9}")
     by = {(r["factor"], r["mode"]): r for r in rows}
     for factor in args.factors:
         if (factor, "convert") in by and (factor, "baseline") in by:

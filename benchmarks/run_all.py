@@ -12,8 +12,8 @@ Rows (each a ratio against a baseline measured in the same run, or a count, sinc
   and on lengthened ones).
 - ``audit``: ``benchmarks.audit_vs_peers`` (the audit vs the fastest peer checker on a defect fixture).
 - ``convert``: ``benchmarks.convert_throughput`` (convert vs plain per-frame ``add_frame``).
-- ``memory``: convert's peak RSS (``ru_maxrss`` of a fresh process) on the project's admitted episodes
-  repeated 1x, 4x and 10x (``convert_throughput.build_view``); convert is the per-episode stage that
+- ``memory``: convert's peak RSS (a fresh process and its executor workers, their total sampled from
+  ``/proc``: ``convert_throughput.TreeMemory``) on the project's admitted episodes repeated 1x, 4x and 10x (``convert_throughput.build_view``); convert is the per-episode stage that
   holds the most per-episode data (decoded frames of every camera).
 - ``scale_out``: ``benchmarks.scale_out`` (capture_sim's session with 2 executor workers vs 1, outputs
   byte-identical; the tiny experiment with 2 episodes per cell, 1 with ``--quick``).
@@ -272,8 +272,9 @@ def memory_scaling(opts: Options) -> Row:
                "10x <= 1.2x", ratios[10] <= 1.2,
                _py("-m", "benchmarks.convert_throughput", "--project", str(opts.project), "--factors",
                    *map(str, factors)),
-               reason="ru_maxrss of a fresh process running stages.convert.convert on the episodes repeated "
-                      "with fresh UUIDs (benchmarks.convert_throughput.build_view)",
+               reason="peak total RSS, sampled every 50 ms, of a fresh process running stages.convert.convert "
+                      "and its executor workers, on the episodes repeated with fresh UUIDs "
+                      "(benchmarks.convert_throughput: build_view, TreeMemory)",
                data={str(f): peaks[f] for f in factors})
 
 
