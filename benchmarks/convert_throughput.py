@@ -44,6 +44,7 @@ sys.path.insert(0, str(CHECKOUT))  # measure this checkout's convert, whatever p
 
 FRESH = uuidlib.UUID("6f1c2a52-7a55-4c1e-9d8e-5b0b3f1e2c10")
 DATA_LINKS = ("data/calibration",)
+WORKERS_ENV = "DEMOGATE_BENCH_CONVERT_WORKERS"
 
 
 def fresh_uuid(uuid: str, copy: int) -> str:
@@ -129,6 +130,8 @@ def run_convert(out: Path) -> dict:
     from stages.convert import ConvertParams, convert
 
     params = load_params(ConvertParams)
+    if workers := os.environ.get(WORKERS_ENV):  # --workers: the same run with another executor worker count
+        params = params.model_copy(update={"executor": params.executor.model_copy(update={"workers": int(workers)})})
     t0 = time.perf_counter()
     manifest, n_frames = convert(params, out)
     return {"seconds": time.perf_counter() - t0, "frames": n_frames, "episodes": len(manifest.episodes)}
@@ -237,9 +240,12 @@ class TreeMemory:
         self._thread.join()
 
 
-def measure(view: Path, mode: str, out: Path) -> dict:
-    """One fresh process per run: its own memory and its workers', not the parent's."""
+def measure(view: Path, mode: str, out: Path, workers: int | None = None) -> dict:
+    """One fresh process per run: its own memory and its workers', not the parent's. ``workers``: convert's
+    executor worker count instead of the project's."""
     env = dict(os.environ, PYTHONPATH=str(CHECKOUT))
+    if workers is not None:
+        env[WORKERS_ENV] = str(workers)
     with open(out.with_suffix(".log"), "w") as log:
         proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--child", mode, "--out", str(out)],
                                 cwd=view, env=env, stdout=subprocess.PIPE, stderr=log, text=True)
@@ -262,6 +268,9 @@ def main() -> None:
     ap.add_argument("--project", type=Path, help="a project with finished split (and gate) outputs; read only")
     ap.add_argument("--work", type=Path, default=Path("/tmp/demogate_convert_bench"))
     ap.add_argument("--factors", type=int, nargs="+", default=[1, 4])
+    ap.add_argument("--workers", type=int, nargs="+", default=[],
+                    help="also run convert at the lowest factor with these executor worker counts: speed-up vs "
+                         "the first, and whether the releases are byte-identical")
     ap.add_argument("--child", choices=["convert", "baseline"], help=argparse.SUPPRESS)
     ap.add_argument("--out", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -297,10 +306,29 @@ def main() -> None:
     if lo != hi and (lo, "convert") in by and (hi, "convert") in by:
         ratio = by[(hi, "convert")]["peak_rss_mib"] / by[(lo, "convert")]["peak_rss_mib"]
         print(f"convert peak RSS {hi}x / {lo}x = {ratio:.3f} (target <= ~1.1: {'met' if ratio <= 1.1 else 'MISSED'})")
+    if args.workers:
+        factor = min(args.factors)
+        runs = {}
+        for workers in args.workers:
+            out = args.work / f"out_convert_x{factor}_w{workers}"
+            shutil.rmtree(out, ignore_errors=True)
+            runs[workers] = measure(args.work / f"x{factor}", "convert", out, workers)
+            print(json.dumps({"factor": factor, "mode": "convert", "workers": workers, **runs[workers]}), flush=True)
+        first = args.workers[0]
+        trees = {w: {p.relative_to(args.work / f"out_convert_x{factor}_w{w}"): p.read_bytes()
+                     for p in sorted((args.work / f"out_convert_x{factor}_w{w}").rglob("*")) if p.is_file()}
+                 for w in args.workers}
+        for workers in args.workers[1:]:
+            one, many = runs[first]["seconds"], runs[workers]["seconds"]
+            print(f"convert, {workers} workers vs {first}: {one:.1f} / {many:.1f} s = {one / many:.2f}x; "
+                  f"release byte-identical: "
+                  f"{trees[workers] == trees[first]} ({len(trees[first])} files)")
     print("reproduce: MUJOCO_GL=egl " + " ".join(shlex.quote(a) for a in
                                                    [sys.executable, "-m", "benchmarks.convert_throughput",
                                                     "--project", str(project), "--factors",
-                                                    *map(str, args.factors)]) + f"   # in {CHECKOUT}")
+                                                    *map(str, args.factors),
+                                                    *(["--workers", *map(str, args.workers)] if args.workers else [])
+                                                    ]) + f"   # in {CHECKOUT}")
 
 
 if __name__ == "__main__":
