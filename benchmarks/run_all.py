@@ -11,10 +11,12 @@ Rows (each a ratio against a baseline measured in the same run, or a count, sinc
 - ``align``: ``benchmarks.align_throughput`` (align vs the per-frame reference, on the recorded episodes
   and on lengthened ones).
 - ``audit``: ``benchmarks.audit_vs_peers`` (the audit vs the fastest peer checker on a defect fixture).
-- ``convert``: ``benchmarks.convert_throughput`` (convert vs plain per-frame ``add_frame``).
+- ``convert``: ``benchmarks.convert_throughput`` (convert vs plain per-frame ``add_frame``; and convert with
+  the project's executor workers vs 1 worker, the two releases compared byte for byte).
 - ``memory``: convert's peak RSS (a fresh process and its executor workers, their total sampled from
-  ``/proc``: ``convert_throughput.TreeMemory``) on the project's admitted episodes repeated 1x, 4x and 10x (``convert_throughput.build_view``); convert is the per-episode stage that
-  holds the most per-episode data (decoded frames of every camera).
+  ``/proc``: ``convert_throughput.TreeMemory``) on the project's admitted episodes repeated 1x, 4x and 10x
+  (``convert_throughput.build_view``); convert is the per-episode stage that holds the most per-episode data
+  (decoded frames of every camera).
 - ``scale_out``: ``benchmarks.scale_out`` (capture_sim's session with 2 executor workers vs 1, outputs
   byte-identical; the tiny experiment with 2 episodes per cell, 1 with ``--quick``).
 - ``noop``: no-op ``dvc repro`` time, and the upstream stages DVC would rerun after an evaluate-only param
@@ -236,29 +238,41 @@ def audit_vs_fastest_peer(opts: Options) -> Row:
 # Rows 4 and 5: convert vs plain add_frame; convert's peak memory at 1x / 4x / 10x
 # ------------------------------------------------------------------------------------------------
 
-def _convert_runs(opts: Options, factor: int, modes: tuple[str, ...]) -> dict[str, dict]:
+def _convert_runs(opts: Options, factor: int, modes: tuple[str, ...], one_worker: bool = False) -> dict[str, dict]:
+    """``modes`` at ``factor`` x the project's episodes; ``one_worker``: convert again with 1 executor worker, its
+    release compared byte for byte with the project's worker count's (``byte_identical``)."""
     from benchmarks.convert_throughput import build_view, measure
 
     work = opts.work / "convert"
     view = work / f"x{factor}"
     admitted = build_view(opts.project, view, factor)
     out = {}
-    for mode in modes:
-        dest = work / f"out_{mode}_x{factor}"
+    runs = [(mode, mode, None) for mode in modes] + ([("convert_1_worker", "convert", 1)] if one_worker else [])
+    for name, mode, workers in runs:
+        dest = work / f"out_{name}_x{factor}"
         remove_tree(dest)
-        out[mode] = {**measure(view, mode, dest), "admitted": admitted}
-        remove_tree(dest)
+        out[name] = {**measure(view, mode, dest, workers), "admitted": admitted}
+    if one_worker:
+        trees = [{p.relative_to(d): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+                 for d in (work / f"out_convert_x{factor}", work / f"out_convert_1_worker_x{factor}")]
+        out["convert_1_worker"]["byte_identical"] = trees[0] == trees[1]
+    for name, _, _ in runs:
+        remove_tree(work / f"out_{name}_x{factor}")
     return out
 
 
 def convert_vs_add_frame(opts: Options) -> Row:
-    runs = _convert_runs(opts, 1, ("baseline", "convert"))
-    c, b = runs["convert"], runs["baseline"]
+    runs = _convert_runs(opts, 1, ("baseline", "convert"), one_worker=True)
+    c, b, one = runs["convert"], runs["baseline"], runs["convert_1_worker"]
     ratio = c["frames_per_s"] / b["frames_per_s"]
-    return Row("convert", f"convert vs plain per-frame add_frame ({c['episodes']} episodes, {c['frames']} frames)",
-               f"{ratio:.2f}x ({c['frames_per_s']:.0f} vs {b['frames_per_s']:.0f} frames/s)",
+    return Row("convert", f"convert vs plain per-frame add_frame ({c['episodes']} episodes, {c['frames']} frames); "
+                          "convert with the project's executor workers vs 1",
+               f"{ratio:.2f}x ({c['frames_per_s']:.0f} vs {b['frames_per_s']:.0f} frames/s); "
+               f"{one['seconds'] / c['seconds']:.2f}x vs 1 worker ({one['seconds']:.0f} vs {c['seconds']:.0f} s, "
+               f"release byte-identical: {one['byte_identical']})",
                "> 1x (no target set)", ratio > 1.0,
-               _py("-m", "benchmarks.convert_throughput", "--project", str(opts.project), "--factors", "1"),
+               _py("-m", "benchmarks.convert_throughput", "--project", str(opts.project), "--factors", "1",
+                   "--workers", "1", "2"),
                data=runs)
 
 
