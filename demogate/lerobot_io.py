@@ -364,7 +364,8 @@ def merge_datasets(root: str | Path, parts: Sequence[str | Path], repo_id: str, 
     LeRobot's ``aggregate_datasets`` copies the rows and appends the videos (remuxed, never re-encoded);
     episode ``k`` of the result is the ``k``-th episode of the parts taken in order. Each part must start
     at the ``demogate.episode_uuid_index`` where the previous one ended. Two things are set back to what
-    ``write_dataset`` writes, so the result does not depend on how the episodes were sharded and the
+    ``write_dataset`` writes, so the rows are the same however the episodes were sharded (the videos'
+    frames too; their mp4 and the episode index files record how they were pieced together) and the
     same parts always give the same bytes:
 
     - the data files keep the parts' Arrow schema (fixed-size lists, LeRobot's feature metadata), where
@@ -373,9 +374,9 @@ def merge_datasets(root: str | Path, parts: Sequence[str | Path], repo_id: str, 
 
     Built in a temporary sibling and renamed into place like :func:`write_dataset`.
     """
+    import pyarrow.parquet as pq
     from lerobot.datasets.aggregate import aggregate_datasets
     from lerobot.datasets.io_utils import load_stats, write_stats, write_table_one_row_group_per_episode
-    import pyarrow.parquet as pq
 
     root = Path(root)
     parts = [Path(p) for p in parts]
@@ -392,7 +393,7 @@ def merge_datasets(root: str | Path, parts: Sequence[str | Path], repo_id: str, 
         uuids += part_uuids
     if len(set(uuids)) != len(uuids):
         raise ValueError(f"{root}: an episode is in more than one of the parts {[str(p) for p in parts]}")
-    data_schema = pq.read_schema(next(iter(sorted((parts[0] / "data").rglob("*.parquet")))))
+    data_schema = pq.read_schema(sorted((parts[0] / "data").rglob("*.parquet"))[0])
 
     root.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{root.name}.partial-", dir=root.parent))
