@@ -252,12 +252,13 @@ def measure(view: Path, mode: str, out: Path, workers: int | None = None) -> dic
         memory = TreeMemory(proc.pid)
         stdout = proc.stdout.read()  # EOF: the run is ending (its workers have been joined)
         memory.stop()
-        _, status, usage = os.wait4(proc.pid, 0)
+        _, status, _ = os.wait4(proc.pid, 0)
     if os.waitstatus_to_exitcode(status) != 0:
         raise SystemExit(f"{mode} run failed in {view}; see {out.with_suffix('.log')}")
     result = json.loads(next(line for line in stdout.splitlines() if line.startswith("RESULT "))[7:])
     result["peak_rss_mib"] = memory.peak_total_kib / 1024
-    result["largest_process_mib"] = max([usage.ru_maxrss, *memory.hwm_kib.values()]) / 1024  # Linux: KiB
+    # Not wait4's ru_maxrss: it misses the forkserver workers and starts from this process's RSS at the fork.
+    result["largest_process_mib"] = max(memory.hwm_kib.values()) / 1024
     result["processes"] = len(memory.hwm_kib)
     result["frames_per_s"] = result["frames"] / result["seconds"]
     return result

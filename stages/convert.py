@@ -62,7 +62,6 @@ from demogate.stage import (
     PARAMS_FILE,
     atomic_outputs,
     load_params,
-    progress,
     read_not_applicable,
     read_params,
     run_stage,
@@ -315,9 +314,6 @@ def write_shard(store_root: Path, aligned_dir: Path, episodes: list[tuple[str, s
 
     def frames():
         for i, (uuid, file, epoch) in enumerate(episodes):
-            # The stage's own lines count shards as they come back; these count episodes within one, as written.
-            progress(f"convert shard {first_uuid_index // params.convert.episodes_per_shard + 1}", i + 1,
-                     len(episodes), uuid)
             ep = episode_frames(store, aligned_dir, uuid, file, params.task.instruction, epoch)
             measure_frames(ranges, ep, first_uuid_index + i)
             yield ep

@@ -75,19 +75,20 @@ if __name__ == "__main__":
 """
 
 
-def test_tree_memory_counts_the_executor_workers_that_wait4_never_reports(tmp_path):
-    """convert's heavy work runs in forkserver workers, which are not the run's own children: wait4 reports
-    only the run's process; the /proc sampler sees the 300 MiB each worker held."""
+def test_tree_memory_counts_the_executor_workers(tmp_path):
+    """convert's heavy work runs in forkserver workers, which are not the run's own children, so wait4 on the
+    run never reports them (and its ru_maxrss starts from the forking parent's RSS); the /proc sampler sees
+    the 300 MiB each worker held."""
     from benchmarks.convert_throughput import TreeMemory
 
     script = tmp_path / "hog.py"
     script.write_text(HOG)
     proc = subprocess.Popen([sys.executable, str(script), str(ROOT)])
     memory = TreeMemory(proc.pid, interval_s=0.01)
-    _, status, usage = os.wait4(proc.pid, 0)
+    _, status, _ = os.wait4(proc.pid, 0)
     memory.stop()
     assert os.waitstatus_to_exitcode(status) == 0
-    assert usage.ru_maxrss / 1024 < 250  # the run itself never held the blocks
+    assert memory.hwm_kib[proc.pid] / 1024 < 250  # the run itself never held the blocks
     worker_peaks = sorted(memory.hwm_kib.values())[-2:]
     assert all(peak / 1024 > 300 for peak in worker_peaks), memory.hwm_kib
     assert memory.peak_total_kib / 1024 > 300
