@@ -258,7 +258,7 @@ def measure(view: Path, mode: str, out: Path, workers: int | None = None) -> dic
     result = json.loads(next(line for line in stdout.splitlines() if line.startswith("RESULT "))[7:])
     result["peak_rss_mib"] = memory.peak_total_kib / 1024
     # Not wait4's ru_maxrss: it misses the forkserver workers and starts from this process's RSS at the fork.
-    result["largest_process_mib"] = max(memory.hwm_kib.values()) / 1024
+    result["largest_process_mib"] = max(memory.hwm_kib.values(), default=0) / 1024
     result["processes"] = len(memory.hwm_kib)
     result["frames_per_s"] = result["frames"] / result["seconds"]
     return result
