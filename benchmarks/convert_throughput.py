@@ -316,9 +316,9 @@ def main() -> None:
             runs[workers] = measure(args.work / f"x{factor}", "convert", out, workers)
             print(json.dumps({"factor": factor, "mode": "convert", "workers": workers, **runs[workers]}), flush=True)
         first = args.workers[0]
-        trees = {w: {p.relative_to(args.work / f"out_convert_x{factor}_w{w}"): p.read_bytes()
-                     for p in sorted((args.work / f"out_convert_x{factor}_w{w}").rglob("*")) if p.is_file()}
-                 for w in args.workers}
+        from demogate.io import read_tree
+
+        trees = {w: read_tree(args.work / f"out_convert_x{factor}_w{w}") for w in args.workers}
         for workers in args.workers[1:]:
             one, many = runs[first]["seconds"], runs[workers]["seconds"]
             print(f"convert, {workers} workers vs {first}: {one:.1f} / {many:.1f} s = {one / many:.2f}x; "

@@ -253,8 +253,9 @@ def _convert_runs(opts: Options, factor: int, modes: tuple[str, ...], one_worker
         remove_tree(dest)
         out[name] = {**measure(view, mode, dest, workers), "admitted": admitted}
     if one_worker:
-        trees = [{p.relative_to(d): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
-                 for d in (work / f"out_convert_x{factor}", work / f"out_convert_1_worker_x{factor}")]
+        from demogate.io import read_tree
+
+        trees = [read_tree(d) for d in (work / f"out_convert_x{factor}", work / f"out_convert_1_worker_x{factor}")]
         out["convert_1_worker"]["byte_identical"] = trees[0] == trees[1]
     for name, _, _ in runs:
         remove_tree(work / f"out_{name}_x{factor}")

@@ -7,6 +7,7 @@ os.environ.setdefault("HF_DATASETS_OFFLINE", "1")
 import numpy as np
 import pytest
 
+from demogate.io import read_tree
 from demogate.lerobot_io import (
     EPISODE_MAP_FILE,
     EPISODE_UUID_INDEX_KEY,
@@ -232,10 +233,6 @@ def _write_shards(tmp_path, episodes, sizes):
     return shards
 
 
-def _tree(root):
-    return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
-
-
 def test_shards_merged_in_order_are_the_release_written_in_one_go(written, tmp_path):
     """Shards joined by LeRobot's aggregation: the same rows (schema included), stats, frames and episode map as
     one write_dataset of all episodes; and the same shards always give the same bytes."""
@@ -262,7 +259,7 @@ def test_shards_merged_in_order_are_the_release_written_in_one_go(written, tmp_p
         rel = f"videos/observation.images.{camera}/chunk-000/file-000.mp4"
         assert np.array_equal(decode_video(merged.root / rel), decode_video(root / rel))
     again = merge_datasets(tmp_path / "again", shards, "demogate/test")
-    assert _tree(again.root) == _tree(merged.root)
+    assert read_tree(again.root) == read_tree(merged.root)
     assert not list(tmp_path.glob(".merged.partial-*")) and not list(tmp_path.glob(".again.partial-*"))
 
 

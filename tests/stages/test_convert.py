@@ -9,7 +9,7 @@ import pytest
 
 from demogate import release_manifest as rm
 from demogate.executor import ExecutorConfig
-from demogate.io import column_array, read_model, read_table
+from demogate.io import column_array, read_model, read_table, read_tree
 from demogate.lerobot_io import load_dataset, read_columns
 from demogate.rawstore import RawStore
 from demogate.sim.kinematics import ForwardKinematics
@@ -347,10 +347,6 @@ def test_a_camera_an_episode_lacks_is_marked_missing_never_filled_from_another_c
     assert real.numpy().std() * 255 > 5  # other episodes keep their real scene frames
 
 
-def _files(root):
-    return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
-
-
 @pytest.mark.parametrize("kind,workers", [("process", 1), ("ray", 2)])
 def test_release_is_byte_identical_across_executors_and_worker_counts(tiny_project, tmp_path, monkeypatch, kind,
                                                                       workers):
@@ -364,7 +360,7 @@ def test_release_is_byte_identical_across_executors_and_worker_counts(tiny_proje
     out = tmp_path / "release"
     out.mkdir()
     convert(params.model_copy(update={"executor": ExecutorConfig(kind=kind, workers=workers)}), out)
-    reference, written = _files(tiny_project / "data/release"), _files(out)
+    reference, written = read_tree(tiny_project / "data/release"), read_tree(out)
     assert any(rel.endswith(".mp4") for rel in reference) and any(rel.endswith(".parquet") for rel in reference)
     assert sorted(written) == sorted(reference)
     assert [rel for rel in reference if written[rel] != reference[rel]] == []
