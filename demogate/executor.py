@@ -8,7 +8,7 @@ then leaves no partial output. A pool worker exits when its stage does, even a s
 (``die_with_stage``), so no worker writes into staging after its stage has gone.
 
 Tasks whose output depends on what their process did before (``fresh_process_per_task``) each get a
-process of their own that has run nothing else: see ``map_tasks``.
+process of their own that has run nothing else, with a heap whose unwritten bytes are known: see ``map_tasks``.
 
 A Ray cluster elsewhere (``executor.ray_address: ray://head:10001`` or ``auto``) must see the same paths: the
 project directory on a shared filesystem, and the same environment on every node.
@@ -16,12 +16,13 @@ project directory on a shared filesystem, and the same environment on every node
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
 import select
 import socket
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any, Literal
 
@@ -29,6 +30,13 @@ from pydantic import Field
 
 from demogate.errors import InputError
 from schemas.common import StrictModel
+
+
+# glibc fills every block malloc hands out with this byte's complement (and freed ones with the byte). x264, as
+# FFmpeg drives it, reads heap memory nobody wrote: the same frames encoded 16 times in a row in one process
+# gave up to 14 different bitstreams (different decoded pixels too), and one bitstream every time with this set.
+# What a process's heap holds before it writes depends on everything the process did, so fresh processes get it.
+KNOWN_HEAP_ENV = {"MALLOC_PERTURB_": "165"}
 
 
 class ExecutorConfig(StrictModel):
@@ -93,11 +101,11 @@ def map_tasks(fn: Callable[..., Any], tasks: Sequence[tuple], cfg: ExecutorConfi
     """``[fn(*args) for args in tasks]`` on the configured executor, results in task order.
 
     ``fresh_process_per_task``: for tasks whose output depends on the history of the process running them
-    (x264 was seen to encode the same frames differently after other work in the same process). Each task
-    then runs in a new process that exits after it: a spawned pool with ``max_tasks_per_child=1``, or Ray
-    workers with ``max_calls=1``. Even one worker runs in such a child rather than inline, since the
-    caller's own process has a history of its own (imports, renderers, earlier maps) that a task must not
-    see.
+    (x264 encodes the same frames differently depending on what the heap held before). Each task then runs
+    in a new process that exits after it, started with ``KNOWN_HEAP_ENV``: a spawned pool with
+    ``max_tasks_per_child=1``, or Ray workers with ``max_calls=1``. Even one worker runs in such a child
+    rather than inline, since the caller's own process has a history of its own (imports, renderers,
+    earlier maps) that a task must not see.
     """
     labels = list(labels) if labels is not None else [str(i) for i in range(len(tasks))]
     if not tasks:
@@ -116,8 +124,10 @@ def map_tasks(fn: Callable[..., Any], tasks: Sequence[tuple], cfg: ExecutorConfi
     else:
         # forkserver: workers never inherit a parent's threads or open renderers (MuJoCo EGL, torch).
         pool_options = dict(mp_context=mp.get_context("forkserver"))
-    with ProcessPoolExecutor(min(cfg.workers, len(tasks)), initializer=die_with_stage,
-                             initargs=(os.getpid(),), **pool_options) as pool:
+    # A spawned child takes the environment as it is when the pool starts it, and it starts one per task.
+    with _environment(KNOWN_HEAP_ENV if fresh_process_per_task else {}), \
+            ProcessPoolExecutor(min(cfg.workers, len(tasks)), initializer=die_with_stage,
+                                initargs=(os.getpid(),), **pool_options) as pool:
         futures = [pool.submit(fn, *args) for args in tasks]
         try:
             results = []
@@ -129,6 +139,21 @@ def map_tasks(fn: Callable[..., Any], tasks: Sequence[tuple], cfg: ExecutorConfi
             # The map has failed: tasks not yet started would be thrown away, so do not start them.
             pool.shutdown(wait=True, cancel_futures=True)
             raise
+
+
+@contextlib.contextmanager
+def _environment(variables: Mapping[str, str]) -> Iterator[None]:
+    """``variables`` set in ``os.environ`` (what new child processes inherit) for the block, then restored."""
+    before = {name: os.environ.get(name) for name in variables}
+    os.environ.update(variables)
+    try:
+        yield
+    finally:
+        for name, value in before.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
 
 
 def _start_ray(cfg: ExecutorConfig):
@@ -160,7 +185,8 @@ def _map_ray(fn, tasks, cfg: ExecutorConfig, stage: str | None, labels: list[str
     try:
         # max_retries=0: a crashed worker fails the stage instead of silently re-running an episode.
         # max_calls=1: the worker process exits after its task, so the next task gets a new one.
-        options = dict(max_retries=0, **({"max_calls": 1} if fresh_process_per_task else {}))
+        fresh = {"max_calls": 1, "runtime_env": {"env_vars": KNOWN_HEAP_ENV}} if fresh_process_per_task else {}
+        options = dict(max_retries=0, **fresh)
         remote = ray.remote(**options)(fn)
         refs = [remote.remote(*args) for args in tasks]
         position = {ref: i for i, ref in enumerate(refs)}

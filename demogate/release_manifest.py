@@ -76,19 +76,18 @@ class RangeAccumulator:
             lo, hi = np.nanmin(flat, axis=0), np.nanmax(flat, axis=0)
         else:
             lo, hi = flat.min(axis=0), flat.max(axis=0)
-        lo, hi = lo.astype(np.float64), hi.astype(np.float64)
-        if key in self._min:
-            lo, hi = np.fmin(self._min[key], lo), np.fmax(self._max[key], hi)
-        self._min[key], self._max[key] = lo, hi
+        self._widen(key, lo.astype(np.float64), hi.astype(np.float64))
 
     def merge(self, other: RangeAccumulator) -> None:
         """Take in the ranges ``other`` measured (e.g. over another shard's frames); min and max are exact, so
         the result does not depend on how the frames were split or in which order the parts are merged."""
         for key, lo in other._min.items():
-            hi = other._max[key]
-            if key in self._min:
-                lo, hi = np.fmin(self._min[key], lo), np.fmax(self._max[key], hi)
-            self._min[key], self._max[key] = lo, hi
+            self._widen(key, lo, other._max[key])
+
+    def _widen(self, key: str, lo: np.ndarray, hi: np.ndarray) -> None:
+        if key in self._min:
+            lo, hi = np.fmin(self._min[key], lo), np.fmax(self._max[key], hi)
+        self._min[key], self._max[key] = lo, hi
 
     def measured(self, key: str) -> tuple[list[float] | None, list[float] | None]:
         if key not in self._min:

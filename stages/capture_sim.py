@@ -412,10 +412,12 @@ def capture_episode(params_json: str, item: dict, t_host_start: float, scene_cam
     spans (``simulate_render``, ``video_encode``, ``task``, in seconds).
 
     Raw records must be byte-identical for the same config and seed. x264 output depends on what its
-    process did before: encoded in the process that rendered them, the same wrist frames (same sha256)
-    gave different MP4 bytes from run to run, while a freshly spawned process gives the same bytes every
-    time. So every video is encoded in a spawned process of its own (~0.3-0.5 s each here), and the task
-    itself must run in a process that has run nothing else (``fresh_process_per_task``)."""
+    process did before (it reads heap memory nobody wrote; see ``demogate.executor.KNOWN_HEAP_ENV``):
+    encoded in the process that rendered them, the same wrist frames (same sha256) gave different MP4 bytes
+    from run to run, while a freshly spawned process gives the same bytes every time. So every video is
+    encoded in a spawned process of its own (~0.3-0.5 s each here), and the task itself must run in a
+    process that has run nothing else (``fresh_process_per_task``, which also fixes the heap's unwritten
+    bytes)."""
     from demogate.sim.episode import simulate_episode
 
     with recording() as timings, \

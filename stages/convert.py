@@ -273,7 +273,10 @@ def convert(params: ConvertParams, out_dir: Path) -> tuple[ReleaseManifest, int]
               start, features, fps, params) for start in range(0, len(admitted), per_shard)]
     labels = [f"episodes {start}-{start + len(episodes) - 1}" for _, _, episodes, start, *_ in tasks]
     started = time.perf_counter()
-    shards = map_tasks(write_shard, tasks, params.executor, stage="convert", labels=labels)
+    # A fresh process per shard: LeRobot's x264 encoding reads heap memory nobody wrote (demogate.executor),
+    # so a worker that ran other shards first could write other video bytes for the same frames.
+    shards = map_tasks(write_shard, tasks, params.executor, stage="convert", labels=labels,
+                       fresh_process_per_task=True)
     record_task_spans(time.perf_counter() - started, [shard.spans for shard in shards], ("video_encode",))
     ranges = rm.RangeAccumulator()
     # The shards are unpacked inside the stage's staging directory, gone with it should the merge fail.

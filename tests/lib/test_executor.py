@@ -54,6 +54,30 @@ def linger(directory: str, x: int) -> int:
     return x
 
 
+def encode_the_same_frames(times: int) -> list[str]:
+    """sha256 of one clip of noisy frames x264-encoded ``times`` times in a row in this process: each encode
+    finds the heap as the previous ones left it."""
+    import hashlib
+    import tempfile
+
+    import numpy as np
+
+    from demogate.video import encode_video
+
+    # Moving 8-pixel blocks with a little noise: motion search has real choices to make (pure noise it has not).
+    rng = np.random.default_rng(0)
+    blocks = rng.integers(0, 255, (1, 16, 20, 3)).repeat(8, axis=1).repeat(8, axis=2)
+    moving = np.concatenate([np.roll(blocks, k, axis=2) for k in range(24)])
+    frames = np.clip(moving + rng.integers(-8, 8, moving.shape), 0, 255).astype(np.uint8)
+    digests = []
+    with tempfile.TemporaryDirectory() as scratch:
+        for k in range(times):
+            path = Path(scratch, f"clip-{k}.mp4")
+            encode_video(path, frames, 30, codec="libx264")
+            digests.append(hashlib.sha256(path.read_bytes()).hexdigest())
+    return digests
+
+
 CONFIGS = [ExecutorConfig(kind="process", workers=1), ExecutorConfig(kind="process", workers=2),
            ExecutorConfig(kind="ray", workers=2)]
 
@@ -87,6 +111,14 @@ def test_fresh_process_per_task_runs_every_task_in_a_process_that_ran_nothing_el
     assert [calls for _, calls in results] == [1, 1, 1, 1]
     assert len(set(pids)) == 4 and os.getpid() not in pids  # even one worker never runs a task inline
     assert capsys.readouterr().err.count("[demo] ") == 4
+
+
+@pytest.mark.parametrize("cfg", CONFIGS[1:], ids=lambda c: f"{c.kind}-{c.workers}")
+def test_a_fresh_process_encodes_the_same_frames_to_the_same_bytes_every_time(cfg):
+    """x264 reads heap bytes nobody wrote; in a fresh process (KNOWN_HEAP_ENV) they are always the same.
+    With KNOWN_HEAP_ENV emptied, the encodes of one process differ and this test fails."""
+    results = map_tasks(encode_the_same_frames, [(6,), (6,)], cfg, fresh_process_per_task=True)
+    assert len({digest for task in results for digest in task}) == 1
 
 
 def test_without_fresh_processes_a_worker_carries_its_history():
