@@ -55,7 +55,7 @@ def linger(directory: str, x: int) -> int:
 
 
 def encode_the_same_frames(times: int) -> list[str]:
-    """sha256 of one clip of noisy frames x264-encoded ``times`` times in a row in this process: each encode
+    """sha256 of one clip of moving blocks x264-encoded ``times`` times in a row in this process: each encode
     finds the heap as the previous ones left it."""
     import hashlib
     import tempfile
